@@ -1,0 +1,31 @@
+# iLQR-MPC settings (paper Section III-IV). Weights are the paper's Table 1, iLQR-MPC row.
+# Q, R, Q_f are diagonal: give the diagonal.
+horizon: 40                 # N
+sample_time_s: 0.1          # T
+iterations: 2               # iLQR iterations per MPC step (paper: 2)
+weights:
+  q_diag: [100, 100, 100, 1, 1, 1, 100, 100, 100, 1, 1, 1]
+  r_diag: [1, 1, 1, 1]
+  qf_diag: [100, 100, 100, 100, 100, 100, 100, 100, 100, 100, 100, 100]
+tau:                        # Eq. (12) stage weights tau_i
+  schedule: decaying        # decaying (tau_i = 1 for i <= n, n / i after) or paper_literal (alpha N / i)
+  alpha: 10.0
+  n: 10
+augmented_lagrangian:       # Eq. (9)-(11)
+  mu_initial: 1.0
+  kappa: 5.0                # mu+ = kappa mu, 1 < kappa <= 10
+  mu_max: 1.0e+6
+  violation_tol: 1.0e-3     # a bound counts as violated above this (u units)
+regularization:             # Eq. (21)
+  gamma_initial: 0.0
+  gamma_min: 1.0e-6
+  gamma_max: 1.0e+8
+  gamma_factor: 10.0
+line_search:                # Eq. (23)-(24)
+  eps_initial: 1.0
+  eps_factor: 0.5
+  eps_min: 1.0e-3
+  z_min: 0.0                # accept when actual / expected reduction > z_min
+warm_start: feedback        # feedback (shifted plan rolled out with its gains) or open_loop (paper)
+initial_sequence: hover     # hover or paper_eq25 (u1,3 = 4 + sin t, u2,4 = 3 + cos t)
+reference: flatness         # flatness (dynamically consistent) or zero_angle (paper Eq. 26 as printed)

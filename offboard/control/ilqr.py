@@ -1,0 +1,595 @@
+"""Augmented-Lagrangian iLQR (paper Section III-A to III-C, Eq. 5-24).
+
+Notation (shapes for horizon N, n = 12 states, m = 4 inputs):
+  xs (N+1, n)  state plan x_0..x_N        us (N, m)  input plan u_0..u_{N-1}
+  xr (N+1, n)  reference x_d              ur (N, m)  reference u_d
+  q, qf (n,), r (m,)  diagonals of Q, Q_f, R (Eq. 8: l = |x - x_d|^2_Q + |u - u_d|^2_R)
+  tau (N,)     stage weights tau_i (Eq. 12)
+  lam, mu (N, 2m)  AL multipliers and penalties, one per bound: j < m is u_j - u_max_j <= 0,
+               j >= m is u_min_j - u_j <= 0 (Eq. 6 split into 8 inequalities per stage)
+  A (N, n, n), B (N, n, m)   Jacobians of the RK4 map at the plan
+  K (N, m, n), kff (N, m)    feedback and feed-forward gains (Eq. 18/21)
+  gamma        regularization on V'_xx (Eq. 21)
+The AL penalty of Eq. (9) per inequality c: lam c + mu/2 c^2 when "c > 0 or lam > 0" (Eq. 10).
+
+``al_ilqr`` is one compiled, allocation-free kernel; ``ILQRSolver`` owns the workspace (allocated
+once) and returns a ``SolveResult``.
+"""
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from offboard.model.dynamics import JIT, rk4_step, rk4_step_jac
+from offboard.model.params import NU, NX
+
+# cfg array layout (floats handed to the kernel)
+C_MAX_ITER, C_GAMMA0, C_GAMMA_MIN, C_GAMMA_MAX, C_GAMMA_FACTOR = 0, 1, 2, 3, 4
+C_EPS0, C_EPS_FACTOR, C_EPS_MIN, C_Z_MIN = 5, 6, 7, 8
+C_KAPPA, C_MU_MAX, C_VIOL_TOL, C_AL_UPDATE, C_CONV_TOL = 9, 10, 11, 12, 13
+N_CFG = 14
+
+# stats array layout (kernel outputs)
+S_STATUS, S_ITERS, S_COST, S_COST0, S_GAMMA, S_VIOL, S_LS_TRIES, S_ACCEPTED, S_AL_UPDATES = range(9)
+S_EXPECTED, S_REG_RAISES = 9, 10
+N_STATS = 11
+
+ST_OK, ST_MAX_ITER, ST_LINE_SEARCH_FAILED, ST_REG_CAP, ST_NON_FINITE = 0, 1, 2, 3, 4
+
+
+class SolveStatus(enum.IntEnum):
+    CONVERGED = ST_OK               # expected reduction below tolerance
+    MAX_ITERATIONS = ST_MAX_ITER    # iteration budget used (normal in MPC: 2 iterations)
+    LINE_SEARCH_FAILED = ST_LINE_SEARCH_FAILED  # no step size reduced the cost; plan unchanged
+    REGULARIZATION_CAP = ST_REG_CAP  # Q~uu not positive definite up to gamma_max: failure
+    NON_FINITE = ST_NON_FINITE      # NaN/Inf in the rollout or the backward pass: failure
+
+    @property
+    def failed(self) -> bool:
+        return self in (SolveStatus.REGULARIZATION_CAP, SolveStatus.NON_FINITE)
+
+
+@njit(**JIT)
+def stage_cost(x, u, xr, ur, q, r, tau_i):
+    """tau_i l_i of Eq. (8)."""
+    c = 0.0
+    for i in range(NX):
+        d = x[i] - xr[i]
+        c += q[i] * d * d
+    for j in range(NU):
+        d = u[j] - ur[j]
+        c += r[j] * d * d
+    return tau_i * c
+
+
+@njit(**JIT)
+def al_penalty(u, umin, umax, lam, mu):
+    """C(u) of Eq. (9)-(10), bounds split into 2m inequalities."""
+    c = 0.0
+    for j in range(NU):
+        cu = u[j] - umax[j]
+        if cu > 0.0 or lam[j] > 0.0:
+            c += lam[j] * cu + 0.5 * mu[j] * cu * cu
+        cl = umin[j] - u[j]
+        if cl > 0.0 or lam[NU + j] > 0.0:
+            c += lam[NU + j] * cl + 0.5 * mu[NU + j] * cl * cl
+    return c
+
+
+@njit(**JIT)
+def plan_cost(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu):
+    """J of Eq. (7): sum tau_i l_i + l_N + sum C(u_i)."""
+    N = us.shape[0]
+    J = 0.0
+    for k in range(N):
+        J += stage_cost(xs[k], us[k], xr[k], ur[k], q, r, tau[k])
+        J += al_penalty(us[k], umin, umax, lam[k], mu[k])
+    for i in range(NX):
+        d = xs[N, i] - xr[N, i]
+        J += qf[i] * d * d
+    return J
+
+
+@njit(**JIT)
+def max_violation(us, umin, umax):
+    """Largest bound violation of a plan (0 when all inputs lie within bounds)."""
+    v = 0.0
+    for k in range(us.shape[0]):
+        for j in range(NU):
+            a = us[k, j] - umax[j]
+            b = umin[j] - us[k, j]
+            if a > v:
+                v = a
+            if b > v:
+                v = b
+    return v
+
+
+@njit(**JIT)
+def rollout(x0, us, xs, xs_ref_fb, K, fb_gain, prm, h, scratch):
+    """xs = states of applying u_k + fb_gain K_k (x_k - xs_ref_fb_k); writes the applied us back."""
+    N = us.shape[0]
+    for i in range(NX):
+        xs[0, i] = x0[i]
+    for k in range(N):
+        if fb_gain != 0.0:
+            for j in range(NU):
+                s = 0.0
+                for i in range(NX):
+                    s += K[k, j, i] * (xs[k, i] - xs_ref_fb[k, i])
+                us[k, j] += fb_gain * s
+        rk4_step(xs[k], us[k], prm, h, xs[k + 1], scratch)
+
+
+@njit(**JIT)
+def _linearize(xs, us, prm, h, A, B, xtmp, scratch, jscratch):
+    N = us.shape[0]
+    for k in range(N):
+        rk4_step_jac(xs[k], us[k], prm, h, xtmp, A[k], B[k], scratch, jscratch)
+
+
+@njit(**JIT)
+def _chol4(M, L):
+    """Cholesky of a 4x4 SPD matrix into lower L; False when not positive definite."""
+    for i in range(NU):
+        for j in range(i + 1):
+            s = M[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            if i == j:
+                if not (s > 1e-12):
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+        for j in range(i + 1, NU):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(**JIT)
+def _chol4_solve(L, b, out):
+    """out = -(L L^T)^-1 b."""
+    y0 = b[0] / L[0, 0]
+    y1 = (b[1] - L[1, 0] * y0) / L[1, 1]
+    y2 = (b[2] - L[2, 0] * y0 - L[2, 1] * y1) / L[2, 2]
+    y3 = (b[3] - L[3, 0] * y0 - L[3, 1] * y1 - L[3, 2] * y2) / L[3, 3]
+    z3 = y3 / L[3, 3]
+    z2 = (y2 - L[3, 2] * z3) / L[2, 2]
+    z1 = (y1 - L[2, 1] * z2 - L[3, 1] * z3) / L[1, 1]
+    z0 = (y0 - L[1, 0] * z1 - L[2, 0] * z2 - L[3, 0] * z3) / L[0, 0]
+    out[0] = -z0
+    out[1] = -z1
+    out[2] = -z2
+    out[3] = -z3
+
+
+@njit(**JIT)
+def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, gamma, bw, dJ):
+    """Backward pass, Eq. (16), (21), (22). Returns 0 ok, 1 not PD, 2 non-finite.
+
+    Exploits the structure of A: the RK4 map of Eq. (1) is block upper triangular in the blocks
+    (position, velocity, angles, rates), so column j of A is zero below row 3 (j // 3 + 1).
+    dJ[0] = sum k^T Q_u, dJ[1] = 1/2 sum k^T Q~uu k (Eq. 24).
+    """
+    N = us.shape[0]
+    Vx = bw[0, 0]
+    Vxx = bw[1]
+    VA = bw[2]
+    Qxx = bw[3]
+    VB = bw[4, :, :NU]
+    Qux = bw[5, :NU, :]
+    Quu = bw[6, :NU, :NU]
+    Lc = bw[7, :NU, :NU]
+    Qx = bw[0, 1]
+    Qu = bw[0, 2, :NU]
+    lu = bw[0, 3, :NU]
+    kk = bw[0, 4, :NU]
+    colk = bw[8, :NU, :]
+    dJ[0] = 0.0
+    dJ[1] = 0.0
+    for i in range(NX):
+        d = xs[N, i] - xr[N, i]
+        Vx[i] = 2.0 * qf[i] * d
+        for j in range(NX):
+            Vxx[i, j] = 0.0
+        Vxx[i, i] = 2.0 * qf[i]
+    for k in range(N - 1, -1, -1):
+        Ak = A[k]
+        Bk = B[k]
+        tk = tau[k]
+        # AL gradient and Hessian (Eq. 9-10); lu = tau l_u + C_u, Quu starts at tau l_uu + C_uu
+        for j in range(NU):
+            lu[j] = 2.0 * tk * r[j] * (us[k, j] - ur[k, j])
+            for i in range(NU):
+                Quu[j, i] = 0.0
+            Quu[j, j] = 2.0 * tk * r[j]
+            cu = us[k, j] - umax[j]
+            if cu > 0.0 or lam[k, j] > 0.0:
+                lu[j] += lam[k, j] + mu[k, j] * cu
+                Quu[j, j] += mu[k, j]
+            cl = umin[j] - us[k, j]
+            if cl > 0.0 or lam[k, NU + j] > 0.0:
+                lu[j] -= lam[k, NU + j] + mu[k, NU + j] * cl
+                Quu[j, j] += mu[k, NU + j]
+        # VA = V'xx A (A block upper triangular)
+        for j in range(NX):
+            rb = 3 * (j // 3 + 1)
+            for i in range(NX):
+                s = 0.0
+                for rr in range(rb):
+                    s += Vxx[i, rr] * Ak[rr, j]
+                VA[i, j] = s
+        # Qxx = tau l_xx + A^T V'xx A (symmetric: upper half, then mirror)
+        for i in range(NX):
+            rb = 3 * (i // 3 + 1)
+            for j in range(i, NX):
+                s = 0.0
+                for rr in range(rb):
+                    s += Ak[rr, i] * VA[rr, j]
+                Qxx[i, j] = s
+            Qxx[i, i] += 2.0 * tk * q[i]
+        for i in range(NX):
+            for j in range(i):
+                Qxx[i, j] = Qxx[j, i]
+        # Qx = tau l_x + A^T V'x ; Qu = lu + B^T V'x
+        for i in range(NX):
+            rb = 3 * (i // 3 + 1)
+            s = 2.0 * tk * q[i] * (xs[k, i] - xr[k, i])
+            for rr in range(rb):
+                s += Ak[rr, i] * Vx[rr]
+            Qx[i] = s
+        for j in range(NU):
+            s = lu[j]
+            for rr in range(NX):
+                s += Bk[rr, j] * Vx[rr]
+            Qu[j] = s
+        # VB = (V'xx + gamma I) B
+        for i in range(NX):
+            for j in range(NU):
+                s = gamma * Bk[i, j]
+                for rr in range(NX):
+                    s += Vxx[i, rr] * Bk[rr, j]
+                VB[i, j] = s
+        # Q~uu = tau l_uu + C_uu + B^T (V'xx + gamma I) B  (Eq. 21)
+        for a in range(NU):
+            for b in range(a, NU):
+                s = 0.0
+                for rr in range(NX):
+                    s += Bk[rr, a] * VB[rr, b]
+                Quu[a, b] += s
+                if b != a:
+                    Quu[b, a] = Quu[a, b]
+        # Q~ux = B^T (V'xx + gamma I) A = VB^T A  (Eq. 21, l_ux = 0)
+        for a in range(NU):
+            for j in range(NX):
+                rb = 3 * (j // 3 + 1)
+                s = 0.0
+                for rr in range(rb):
+                    s += VB[rr, a] * Ak[rr, j]
+                Qux[a, j] = s
+        if not _chol4(Quu, Lc):
+            for a in range(NU):
+                for b in range(NU):
+                    if not math.isfinite(Quu[a, b]):
+                        return 2
+            return 1
+        # k = -Q~uu^-1 Q_u, K = -Q~uu^-1 Q~ux  (Eq. 21)
+        _chol4_solve(Lc, Qu, kk)
+        for j in range(NX):
+            for a in range(NU):
+                colk[a, 0] = Qux[a, j]
+            _chol4_solve(Lc, colk[:, 0], colk[:, 1])
+            for a in range(NU):
+                K[k, a, j] = colk[a, 1]
+        d1 = 0.0
+        d2 = 0.0
+        for a in range(NU):
+            kff[k, a] = kk[a]
+            d1 += kk[a] * Qu[a]
+            s = 0.0
+            for b in range(NU):
+                s += Quu[a, b] * kk[b]
+            d2 += 0.5 * kk[a] * s
+        dJ[0] += d1
+        dJ[1] += d2
+        # Eq. (22). With k, K from Q~uu: K^T Q~uu k + K^T Q_u = 0 and K^T Q~uu K + K^T Q~ux = 0,
+        # so V_x = Q_x + Q~ux^T k and V_xx = Q_xx + Q~ux^T K exactly.
+        for i in range(NX):
+            s = Qx[i]
+            for a in range(NU):
+                s += Qux[a, i] * kk[a]
+            Vx[i] = s
+        for i in range(NX):
+            for j in range(i, NX):
+                s = Qxx[i, j]
+                for a in range(NU):
+                    s += 0.5 * (Qux[a, i] * K[k, a, j] + Qux[a, j] * K[k, a, i])
+                Vxx[i, j] = s
+                Vxx[j, i] = s
+        if not math.isfinite(Vx[0] + Vxx[0, 0] + kk[0] + kk[1] + kk[2] + kk[3]):
+            return 2
+    return 0
+
+
+@njit(**JIT)
+def _forward(x0, xs, us, K, kff, eps, xs_new, us_new, prm, h, scratch):
+    """Eq. (23): u^_k = u_k + eps k_k + K_k (x^_k - x_k), x^_{k+1} = F(x^_k, u^_k)."""
+    N = us.shape[0]
+    for i in range(NX):
+        xs_new[0, i] = x0[i]
+    for k in range(N):
+        for j in range(NU):
+            s = us[k, j] + eps * kff[k, j]
+            for i in range(NX):
+                s += K[k, j, i] * (xs_new[k, i] - xs[k, i])
+            us_new[k, j] = s
+        rk4_step(xs_new[k], us_new[k], prm, h, xs_new[k + 1], scratch)
+
+
+@njit(**JIT)
+def _al_update(us, umin, umax, lam, mu, kappa, mu_max, tol):
+    """Eq. (11): lam+ = max(0, lam + mu c); mu+ = kappa mu where the bound is violated."""
+    N = us.shape[0]
+    for k in range(N):
+        for j in range(NU):
+            for side in range(2):
+                idx = j + side * NU
+                if side == 0:
+                    c = us[k, j] - umax[j]
+                else:
+                    c = umin[j] - us[k, j]
+                v = lam[k, idx] + mu[k, idx] * c
+                lam[k, idx] = v if v > 0.0 else 0.0
+                if c > tol:
+                    m = mu[k, idx] * kappa
+                    mu[k, idx] = m if m < mu_max else mu_max
+
+
+@njit(**JIT)
+def al_ilqr(x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff,
+            xs_new, us_new, prm, h, cfg, stats, scratch, jscratch, bw, dJ):
+    """Algorithm 1, lines 5-21: AL-iLQR iterations on the plan (xs, us), in place.
+
+    On entry xs must be the rollout of us from x0. On exit (xs, us) is the best plan found,
+    K, kff its gains, lam/mu updated. stats receives status, iterations, cost, etc.
+    """
+    max_iter = int(cfg[C_MAX_ITER])
+    gamma = cfg[C_GAMMA0]
+    J = plan_cost(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu)
+    stats[S_COST0] = J
+    stats[S_LS_TRIES] = 0.0
+    stats[S_ACCEPTED] = 0.0
+    stats[S_AL_UPDATES] = 0.0
+    stats[S_REG_RAISES] = 0.0
+    stats[S_EXPECTED] = 0.0
+    status = ST_MAX_ITER
+    it = 0
+    if not math.isfinite(J):
+        status = ST_NON_FINITE
+    else:
+        while it < max_iter:
+            it += 1
+            _linearize(xs, us, prm, h, A, B, xs_new[0], scratch, jscratch)
+            # backward pass, raising gamma until Q~uu is positive definite (Eq. 21)
+            while True:
+                res = _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff,
+                                gamma, bw, dJ)
+                if res == 0:
+                    break
+                if res == 2:
+                    status = ST_NON_FINITE
+                    break
+                gamma = max(cfg[C_GAMMA_MIN], gamma * cfg[C_GAMMA_FACTOR])
+                stats[S_REG_RAISES] += 1.0
+                if gamma > cfg[C_GAMMA_MAX]:
+                    status = ST_REG_CAP
+                    break
+            if status == ST_NON_FINITE or status == ST_REG_CAP:
+                break
+            expected_full = -(dJ[0] + dJ[1])
+            stats[S_EXPECTED] = expected_full
+            if expected_full < cfg[C_CONV_TOL] * (1.0 + abs(J)):
+                status = ST_OK
+                break
+            # backtracking line search on eps with the ratio z of Eq. (24)
+            eps = cfg[C_EPS0]
+            accepted = False
+            while eps >= cfg[C_EPS_MIN]:
+                stats[S_LS_TRIES] += 1.0
+                _forward(x0, xs, us, K, kff, eps, xs_new, us_new, prm, h, scratch)
+                Jn = plan_cost(xs_new, us_new, xr, ur, q, r, qf, tau, umin, umax, lam, mu)
+                expected = -(eps * dJ[0] + eps * eps * dJ[1])
+                if math.isfinite(Jn) and expected > 0.0:
+                    z = (J - Jn) / expected
+                    if z > cfg[C_Z_MIN] and Jn < J:
+                        accepted = True
+                        break
+                eps *= cfg[C_EPS_FACTOR]
+            if accepted:
+                for k in range(xs.shape[0]):
+                    for i in range(NX):
+                        xs[k, i] = xs_new[k, i]
+                for k in range(us.shape[0]):
+                    for j in range(NU):
+                        us[k, j] = us_new[k, j]
+                J = Jn
+                stats[S_ACCEPTED] += 1.0
+                gamma = gamma / cfg[C_GAMMA_FACTOR]
+                if gamma < cfg[C_GAMMA_MIN]:
+                    gamma = 0.0
+                status = ST_MAX_ITER
+            else:
+                gamma = max(cfg[C_GAMMA_MIN], gamma * cfg[C_GAMMA_FACTOR])
+                stats[S_REG_RAISES] += 1.0
+                status = ST_LINE_SEARCH_FAILED
+                if gamma > cfg[C_GAMMA_MAX]:
+                    status = ST_REG_CAP
+                    break
+            # Algorithm 1 line 15: update the multipliers when the plan violates a bound
+            if cfg[C_AL_UPDATE] > 0.0 and max_violation(us, umin, umax) > cfg[C_VIOL_TOL]:
+                _al_update(us, umin, umax, lam, mu, cfg[C_KAPPA], cfg[C_MU_MAX], cfg[C_VIOL_TOL])
+                stats[S_AL_UPDATES] += 1.0
+                J = plan_cost(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu)
+    stats[S_STATUS] = status
+    stats[S_ITERS] = it
+    stats[S_COST] = J
+    stats[S_GAMMA] = gamma
+    stats[S_VIOL] = max_violation(us, umin, umax)
+
+
+def tau_schedule(kind: str, N: int, alpha: float, n: int) -> np.ndarray:
+    """Eq. (12) stage weights for knots i = 0..N-1.
+
+    paper_literal: tau_i = alpha N / i for i > n, 1 for i <= n (as printed; note alpha N / i >= alpha
+                   for i <= N, so later stages weigh more, against the text).
+    decaying:      tau_i = 1 for i <= n, n / i after: decreases with i, as the text says.
+    uniform:       tau_i = 1 (plain iLQR cost).
+    """
+    i = np.arange(N, dtype=float)
+    if kind == "paper_literal":
+        return np.where(i > n, alpha * N / np.maximum(i, 1.0), 1.0)
+    if kind == "decaying":
+        return np.where(i > n, n / np.maximum(i, 1.0), 1.0) if n > 0 else np.ones(N)
+    if kind == "uniform":
+        return np.ones(N)
+    raise ValueError(f"unknown tau schedule {kind!r} (paper_literal, decaying, uniform)")
+
+
+@dataclass
+class SolveResult:
+    """What one solve produced. Arrays are views into the solver's workspace: copy to keep."""
+    xs: np.ndarray
+    us: np.ndarray
+    K: np.ndarray
+    kff: np.ndarray
+    cost: float
+    cost_initial: float
+    iterations: int
+    status: SolveStatus
+    max_violation: float        # largest bound violation of the plan (before any clipping)
+    solve_time_s: float
+    gamma: float
+    line_search_tries: int
+    accepted_steps: int
+    al_updates: int
+
+    @property
+    def failed(self) -> bool:
+        return self.status.failed
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    max_iter: int = 2
+    gamma_initial: float = 0.0
+    gamma_min: float = 1e-6
+    gamma_max: float = 1e8
+    gamma_factor: float = 10.0
+    eps_initial: float = 1.0
+    eps_factor: float = 0.5
+    eps_min: float = 1e-3
+    z_min: float = 0.0
+    kappa: float = 5.0
+    mu_initial: float = 1.0
+    mu_max: float = 1e6
+    violation_tol: float = 1e-3
+    al_update: bool = True
+    convergence_tol: float = 1e-9
+
+    def as_array(self, max_iter: int | None = None) -> np.ndarray:
+        cfg = np.zeros(N_CFG)
+        cfg[C_MAX_ITER] = self.max_iter if max_iter is None else max_iter
+        cfg[C_GAMMA0] = self.gamma_initial
+        cfg[C_GAMMA_MIN] = self.gamma_min
+        cfg[C_GAMMA_MAX] = self.gamma_max
+        cfg[C_GAMMA_FACTOR] = self.gamma_factor
+        cfg[C_EPS0] = self.eps_initial
+        cfg[C_EPS_FACTOR] = self.eps_factor
+        cfg[C_EPS_MIN] = self.eps_min
+        cfg[C_Z_MIN] = self.z_min
+        cfg[C_KAPPA] = self.kappa
+        cfg[C_MU_MAX] = self.mu_max
+        cfg[C_VIOL_TOL] = self.violation_tol
+        cfg[C_AL_UPDATE] = 1.0 if self.al_update else 0.0
+        cfg[C_CONV_TOL] = self.convergence_tol
+        return cfg
+
+
+class ILQRSolver:
+    """AL-iLQR over a fixed horizon with a workspace allocated once (reused every solve)."""
+
+    def __init__(self, prm: np.ndarray, sample_time_s: float, horizon: int, q_diag, r_diag, qf_diag,
+                 tau: np.ndarray, u_min, u_max, settings: SolverSettings):
+        N = int(horizon)
+        self.N = N
+        self.prm = np.ascontiguousarray(prm, dtype=float)
+        self.h = float(sample_time_s)
+        self.q = np.array(q_diag, dtype=float)
+        self.r = np.array(r_diag, dtype=float)
+        self.qf = np.array(qf_diag, dtype=float)
+        self.tau = np.array(tau, dtype=float)
+        if self.tau.shape != (N,):
+            raise ValueError(f"tau must have shape ({N},), got {self.tau.shape}")
+        self.umin = np.array(u_min, dtype=float) * np.ones(NU)
+        self.umax = np.array(u_max, dtype=float) * np.ones(NU)
+        self.settings = settings
+        self.cfg = settings.as_array()
+        self.xs = np.zeros((N + 1, NX))
+        self.us = np.zeros((N, NU))
+        self.xr = np.zeros((N + 1, NX))
+        self.ur = np.zeros((N, NU))
+        self.lam = np.zeros((N, 2 * NU))
+        self.mu = np.full((N, 2 * NU), settings.mu_initial)
+        self.A = np.zeros((N, NX, NX))
+        self.B = np.zeros((N, NX, NU))
+        self.K = np.zeros((N, NU, NX))
+        self.kff = np.zeros((N, NU))
+        self.xs_new = np.zeros((N + 1, NX))
+        self.us_new = np.zeros((N, NU))
+        self.stats = np.zeros(N_STATS)
+        self.scratch = np.zeros((5, NX))
+        self.jscratch = np.zeros((5, NX, NX + NU))
+        self.bw = np.zeros((9, NX, NX))
+        self.dJ = np.zeros(2)
+        self.x0 = np.zeros(NX)
+
+    def reset_multipliers(self) -> None:
+        self.lam[:] = 0.0
+        self.mu[:] = self.settings.mu_initial
+
+    def rollout(self, x0, fb_gain: float = 0.0, xs_fb=None) -> None:
+        """xs = rollout of self.us from x0 (with feedback on xs_fb through self.K if fb_gain)."""
+        self.x0[:] = x0
+        ref = self.xs_new if xs_fb is None else xs_fb
+        rollout(self.x0, self.us, self.xs, ref, self.K, float(fb_gain), self.prm, self.h, self.scratch)
+
+    def solve(self, x0, max_iter: int | None = None) -> SolveResult:
+        """Iterate from the current plan (self.us, rolled out from x0 here) toward the reference."""
+        t0 = time.perf_counter()
+        self.x0[:] = x0
+        rollout(self.x0, self.us, self.xs, self.xs_new, self.K, 0.0, self.prm, self.h, self.scratch)
+        return self._iterate(max_iter, t0)
+
+    def _iterate(self, max_iter: int | None, t0: float) -> SolveResult:
+        cfg = self.cfg
+        if max_iter is not None:
+            cfg = cfg.copy()
+            cfg[C_MAX_ITER] = max_iter
+        al_ilqr(self.x0, self.xs, self.us, self.xr, self.ur, self.q, self.r, self.qf, self.tau,
+                self.umin, self.umax, self.lam, self.mu, self.A, self.B, self.K, self.kff,
+                self.xs_new, self.us_new, self.prm, self.h, cfg, self.stats, self.scratch,
+                self.jscratch, self.bw, self.dJ)
+        st = self.stats
+        return SolveResult(
+            xs=self.xs, us=self.us, K=self.K, kff=self.kff, cost=float(st[S_COST]),
+            cost_initial=float(st[S_COST0]), iterations=int(st[S_ITERS]),
+            status=SolveStatus(int(st[S_STATUS])), max_violation=float(st[S_VIOL]),
+            solve_time_s=time.perf_counter() - t0, gamma=float(st[S_GAMMA]),
+            line_search_tries=int(st[S_LS_TRIES]), accepted_steps=int(st[S_ACCEPTED]),
+            al_updates=int(st[S_AL_UPDATES]))

@@ -1,0 +1,204 @@
+"""Receding-horizon iLQR-MPC (paper Algorithm 1) and its configuration.
+
+Each ``step(x, t_s)``: fill the reference window x_d(t + kT), warm start by shifting the previous
+plan one knot (tail: last input), roll it out from the measured state, run ``iterations`` AL-iLQR
+iterations, apply only the first input, clipped to [u_min, u_max].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+import time
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from offboard.config import Section, default_config_dir, load_yaml
+from offboard.control.ilqr import ILQRSolver, SolveResult, SolverSettings, rollout, tau_schedule
+from offboard.model.dynamics import JIT
+from offboard.model.params import NU, NX, VehicleParams
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    horizon: int = 40
+    sample_time_s: float = 0.1
+    iterations: int = 2
+    q_diag: tuple = (100, 100, 100, 1, 1, 1, 100, 100, 100, 1, 1, 1)
+    r_diag: tuple = (1, 1, 1, 1)
+    qf_diag: tuple = (100,) * 12
+    tau_schedule: str = "decaying"
+    tau_alpha: float = 10.0
+    tau_n: int = 10
+    warm_start: str = "feedback"
+    initial_sequence: str = "hover"
+    reference: str = "flatness"
+    solver: SolverSettings = field(default_factory=SolverSettings)
+
+    def tau(self) -> np.ndarray:
+        return tau_schedule(self.tau_schedule, self.horizon, self.tau_alpha, self.tau_n)
+
+    def with_(self, **kw) -> "ControllerConfig":
+        return replace(self, **kw)
+
+    @classmethod
+    def from_section(cls, s: Section) -> "ControllerConfig":
+        horizon = s.int("horizon", lo=2, hi=1000)
+        T = s.float("sample_time_s", lo=0.0, lo_open=True, hi=1.0)
+        iters = s.int("iterations", lo=1, hi=1000)
+        w = s.section("weights", required=True)
+        q = w.floats("q_diag", NX, lo=0.0)
+        r = w.floats("r_diag", NU, lo=0.0)
+        qf = w.floats("qf_diag", NX, lo=0.0)
+        w.finish()
+        if min(r) <= 0.0:
+            raise w.error("r_diag", "must be > 0 (R positive definite keeps Q~uu invertible)")
+        ts = s.section("tau")
+        sched = ts.str("schedule", "decaying", choices=("decaying", "paper_literal", "uniform"))
+        alpha = ts.float("alpha", 10.0, lo=1.0, hi=50.0)
+        n = ts.int("n", 10, lo=0, hi=horizon)
+        ts.finish()
+        al = s.section("augmented_lagrangian")
+        mu0 = al.float("mu_initial", 1.0, lo=0.0, lo_open=True)
+        kappa = al.float("kappa", 5.0, lo=1.0, lo_open=True, hi=10.0)
+        mu_max = al.float("mu_max", 1e6, lo=mu0)
+        vtol = al.float("violation_tol", 1e-3, lo=0.0)
+        al_update = al.bool("enabled", True)
+        al.finish()
+        rg = s.section("regularization")
+        g0 = rg.float("gamma_initial", 0.0, lo=0.0)
+        gmin = rg.float("gamma_min", 1e-6, lo=0.0, lo_open=True)
+        gmax = rg.float("gamma_max", 1e8, lo=gmin)
+        gfac = rg.float("gamma_factor", 10.0, lo=1.0, lo_open=True)
+        rg.finish()
+        ls = s.section("line_search")
+        e0 = ls.float("eps_initial", 1.0, lo=0.0, lo_open=True, hi=1.0)
+        efac = ls.float("eps_factor", 0.5, lo=0.0, lo_open=True)
+        if efac >= 1.0:
+            raise ls.error("eps_factor", f"must be < 1, got {efac}")
+        emin = ls.float("eps_min", 1e-3, lo=0.0, lo_open=True, hi=e0)
+        zmin = ls.float("z_min", 0.0, lo=0.0)
+        ls.finish()
+        warm = s.str("warm_start", "feedback", choices=("feedback", "open_loop"))
+        init = s.str("initial_sequence", "hover", choices=("hover", "paper_eq25"))
+        ref = s.str("reference", "flatness", choices=("flatness", "zero_angle"))
+        s.finish()
+        settings = SolverSettings(max_iter=iters, gamma_initial=g0, gamma_min=gmin, gamma_max=gmax,
+                                  gamma_factor=gfac, eps_initial=e0, eps_factor=efac, eps_min=emin,
+                                  z_min=zmin, kappa=kappa, mu_initial=mu0, mu_max=mu_max,
+                                  violation_tol=vtol, al_update=al_update)
+        return cls(horizon=horizon, sample_time_s=T, iterations=iters, q_diag=tuple(q), r_diag=tuple(r),
+                   qf_diag=tuple(qf), tau_schedule=sched, tau_alpha=alpha, tau_n=n, warm_start=warm,
+                   initial_sequence=init, reference=ref, solver=settings)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "ControllerConfig":
+        path = Path(path) if path is not None else default_config_dir() / "controller.yaml"
+        return cls.from_section(Section(load_yaml(path), str(path)))
+
+
+def initial_sequence(kind: str, N: int, T: float, params: VehicleParams) -> np.ndarray:
+    """U_0 of Algorithm 1: hover, or Eq. (25) u_{1,3} = 4 + sin t, u_{2,4} = 3 + cos t at t = kT."""
+    if kind == "hover":
+        return np.full((N, NU), params.u_hover)
+    if kind == "paper_eq25":
+        t = T * np.arange(N)
+        us = np.empty((N, NU))
+        us[:, 0] = us[:, 2] = 4.0 + np.sin(t)
+        us[:, 1] = us[:, 3] = 3.0 + np.cos(t)
+        return us
+    raise ValueError(f"unknown initial sequence {kind!r} (hover, paper_eq25)")
+
+
+@njit(**JIT)
+def _shift(xs, us, K, lam, mu, xs_fb, mu0):
+    """Shift the plan one knot: knot k takes knot k+1; the tail repeats the last input and gain."""
+    N = us.shape[0]
+    for k in range(N - 1):
+        for i in range(NX):
+            xs_fb[k, i] = xs[k + 1, i]
+        for j in range(NU):
+            us[k, j] = us[k + 1, j]
+            for i in range(NX):
+                K[k, j, i] = K[k + 1, j, i]
+        for c in range(2 * NU):
+            lam[k, c] = lam[k + 1, c]
+            mu[k, c] = mu[k + 1, c]
+    for i in range(NX):
+        xs_fb[N - 1, i] = xs[N, i]
+        xs_fb[N, i] = xs[N, i]
+    for c in range(2 * NU):
+        lam[N - 1, c] = 0.0
+        mu[N - 1, c] = mu0
+
+
+@dataclass
+class StepResult:
+    u: np.ndarray               # applied input (clipped), shape (4,)
+    u_unclipped: np.ndarray     # first input of the plan before clipping
+    solve: SolveResult
+
+    @property
+    def clip_amount(self) -> float:
+        return float(np.max(np.abs(self.u - self.u_unclipped)))
+
+
+class MPC:
+    """iLQR-MPC: allocate once, call ``step`` every control period."""
+
+    def __init__(self, params: VehicleParams, config: ControllerConfig, reference):
+        self.params = params
+        self.config = config
+        self.reference = reference
+        self.T = config.sample_time_s
+        self.N = config.horizon
+        self.solver = ILQRSolver(params.as_array(), self.T, self.N, config.q_diag, config.r_diag,
+                                 config.qf_diag, config.tau(), params.u_min, params.u_max,
+                                 replace(config.solver, max_iter=config.iterations))
+        self._xs_fb = np.zeros((self.N + 1, NX))
+        self._u_applied = np.zeros(NU)
+        self._fb = 1.0 if config.warm_start == "feedback" else 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the plan: the next step starts from the initial control sequence."""
+        s = self.solver
+        s.us[:] = initial_sequence(self.config.initial_sequence, self.N, self.T, self.params)
+        s.K[:] = 0.0
+        s.reset_multipliers()
+        self._started = False
+
+    def step(self, x, t_s: float, max_iter: int | None = None) -> StepResult:
+        s = self.solver
+        x = np.asarray(x, dtype=float)
+        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"MPC state must be 12 finite values, got {x!r}")
+        t0 = time.perf_counter()
+        self.reference.fill(t_s, self.T, s.xr, s.ur)
+        s.x0[:] = x
+        if self._started:
+            _shift(s.xs, s.us, s.K, s.lam, s.mu, self._xs_fb, s.settings.mu_initial)
+            rollout(s.x0, s.us, s.xs, self._xs_fb, s.K, self._fb, s.prm, s.h, s.scratch)
+        else:
+            rollout(s.x0, s.us, s.xs, self._xs_fb, s.K, 0.0, s.prm, s.h, s.scratch)
+            self._started = True
+        res = s._iterate(max_iter, t0)
+        u_raw = s.us[0].copy()
+        np.clip(u_raw, s.umin, s.umax, out=self._u_applied)
+        return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=res)
+
+
+def mpc_from_config(params: VehicleParams, config: ControllerConfig, traj, duration_s: float) -> MPC:
+    """An MPC tracking ``traj`` for ``duration_s`` (plus the horizon) with the configured reference."""
+    ref = tabulate_for(params, config, traj, duration_s)
+    return MPC(params, config, ref)
+
+
+def tabulate_for(params, config, traj, duration_s):
+    from offboard.control.reference import tabulate
+    span = duration_s + (config.horizon + 1) * config.sample_time_s
+    dt = config.sample_time_s / 20.0
+    return tabulate(traj, params, config.reference, span, dt_s=dt)
+
+
+__all__ = ["MPC", "ControllerConfig", "StepResult", "initial_sequence", "mpc_from_config"]

@@ -1,0 +1,274 @@
+"""The paper's quadrotor model (Eq. 1-3), its RK4 discretization (Eq. 4) and analytic Jacobians.
+
+Notation (paper frame: world x-y-z with z up, body forward-left-up; see ``frames``):
+  x  (12,)  state [x, y, z, vx, vy, vz, phi, theta, psi, p, q, r]; in Eq. (1) the angular
+            rates are the Euler-angle rates (p, q, r) = (phi_dot, theta_dot, psi_dot)
+  u  (4,)   input [w1^2, w2^2, w3^2, w4^2] (scaled; alpha newtons of thrust per unit)
+  prm (8,)  packed VehicleParams (``params.P_*`` order)
+  h         sample time T in seconds
+  A  (12,12) = d x_next / d x,  B (12,4) = d x_next / d u  of the RK4 map x_next = F(x, u)
+
+All kernels are numba-compiled, allocation-free (callers pass output and scratch arrays) and run
+unchanged as plain Python with NUMBA_DISABLE_JIT=1.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from offboard.model.params import NU, NX
+
+JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+
+@njit(**JIT)
+def wrench(u, prm, out):
+    """Eq. (2)-(3): out = [Fz, Mx, My, Mz] from the four rotor inputs."""
+    alpha = prm[6]
+    L = prm[5]
+    beta = prm[7]
+    out[0] = alpha * (u[0] + u[1] + u[2] + u[3])
+    out[1] = alpha * L * (-u[1] + u[3])
+    out[2] = alpha * L * (-u[0] + u[2])
+    out[3] = beta * (-u[0] + u[1] - u[2] + u[3])
+
+
+@njit(**JIT)
+def f_cont(x, u, prm, out):
+    """Eq. (1): out = dx/dt."""
+    m = prm[0]
+    g = prm[1]
+    Ix = prm[2]
+    Iy = prm[3]
+    Iz = prm[4]
+    L = prm[5]
+    alpha = prm[6]
+    beta = prm[7]
+    Fz = alpha * (u[0] + u[1] + u[2] + u[3])
+    Mx = alpha * L * (-u[1] + u[3])
+    My = alpha * L * (-u[0] + u[2])
+    Mz = beta * (-u[0] + u[1] - u[2] + u[3])
+    cphi = math.cos(x[6])
+    sphi = math.sin(x[6])
+    cth = math.cos(x[7])
+    sth = math.sin(x[7])
+    cpsi = math.cos(x[8])
+    spsi = math.sin(x[8])
+    p = x[9]
+    q = x[10]
+    r = x[11]
+    out[0] = x[3]
+    out[1] = x[4]
+    out[2] = x[5]
+    out[3] = (cphi * sth * cpsi + sphi * spsi) * Fz / m
+    out[4] = (cphi * sth * spsi - sphi * cpsi) * Fz / m
+    out[5] = cphi * cth * Fz / m - g
+    out[6] = p
+    out[7] = q
+    out[8] = r
+    out[9] = (Iy - Iz) * q * r / Ix + Mx / Ix
+    out[10] = (Iz - Ix) * p * r / Iy + My / Iy
+    out[11] = (Ix - Iy) * p * q / Iz + Mz / Iz
+
+
+@njit(**JIT)
+def rk4_step(x, u, prm, h, out, scratch):
+    """Eq. (4): out = F(x, u), classic RK4 with u held over the step. scratch: (5, 12)."""
+    k1 = scratch[0]
+    k2 = scratch[1]
+    k3 = scratch[2]
+    k4 = scratch[3]
+    xt = scratch[4]
+    f_cont(x, u, prm, k1)
+    for i in range(NX):
+        xt[i] = x[i] + 0.5 * h * k1[i]
+    f_cont(xt, u, prm, k2)
+    for i in range(NX):
+        xt[i] = x[i] + 0.5 * h * k2[i]
+    f_cont(xt, u, prm, k3)
+    for i in range(NX):
+        xt[i] = x[i] + h * k3[i]
+    f_cont(xt, u, prm, k4)
+    for i in range(NX):
+        out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(**JIT)
+def _jc_mult(x, u, prm, M, S):
+    """S = Jx(x, u) @ M + [0 | Ju(x, u)] for M (12, 16), using the sparsity of Eq. (1).
+
+    Jx has nonzeros only in: d pos_dot/d vel (I), d acc/d angles (3x3), d angles_dot/d rates (I),
+    d rates_dot/d rates (3x3). Ju has nonzeros in the acceleration rows (the thrust direction,
+    equal for all rotors) and the angular-acceleration rows (constant mixer).
+    """
+    m = prm[0]
+    Ix = prm[2]
+    Iy = prm[3]
+    Iz = prm[4]
+    L = prm[5]
+    alpha = prm[6]
+    beta = prm[7]
+    Fm = alpha * (u[0] + u[1] + u[2] + u[3]) / m
+    cphi = math.cos(x[6])
+    sphi = math.sin(x[6])
+    cth = math.cos(x[7])
+    sth = math.sin(x[7])
+    cpsi = math.cos(x[8])
+    spsi = math.sin(x[8])
+    # d acc / d (phi, theta, psi)
+    a00 = (-sphi * sth * cpsi + cphi * spsi) * Fm
+    a01 = (cphi * cth * cpsi) * Fm
+    a02 = (-cphi * sth * spsi + sphi * cpsi) * Fm
+    a10 = (-sphi * sth * spsi - cphi * cpsi) * Fm
+    a11 = (cphi * cth * spsi) * Fm
+    a12 = (cphi * sth * cpsi + sphi * spsi) * Fm
+    a20 = -sphi * cth * Fm
+    a21 = -cphi * sth * Fm
+    a22 = 0.0
+    # thrust direction per unit u: d acc / d u_j (same for all j)
+    t0 = (cphi * sth * cpsi + sphi * spsi) * alpha / m
+    t1 = (cphi * sth * spsi - sphi * cpsi) * alpha / m
+    t2 = cphi * cth * alpha / m
+    # d rates_dot / d rates
+    p = x[9]
+    q = x[10]
+    r = x[11]
+    c1 = (Iy - Iz) / Ix
+    c2 = (Iz - Ix) / Iy
+    c3 = (Ix - Iy) / Iz
+    w01 = c1 * r
+    w02 = c1 * q
+    w10 = c2 * r
+    w12 = c2 * p
+    w20 = c3 * q
+    w21 = c3 * p
+    ncol = M.shape[1]
+    for j in range(ncol):
+        m6 = M[6, j]
+        m7 = M[7, j]
+        m8 = M[8, j]
+        m9 = M[9, j]
+        m10 = M[10, j]
+        m11 = M[11, j]
+        S[0, j] = M[3, j]
+        S[1, j] = M[4, j]
+        S[2, j] = M[5, j]
+        S[3, j] = a00 * m6 + a01 * m7 + a02 * m8
+        S[4, j] = a10 * m6 + a11 * m7 + a12 * m8
+        S[5, j] = a20 * m6 + a21 * m7 + a22 * m8
+        S[6, j] = m9
+        S[7, j] = m10
+        S[8, j] = m11
+        S[9, j] = w01 * m10 + w02 * m11
+        S[10, j] = w10 * m9 + w12 * m11
+        S[11, j] = w20 * m9 + w21 * m10
+    kx = alpha * L / Ix
+    ky = alpha * L / Iy
+    kz = beta / Iz
+    for j in range(NU):
+        c = NX + j
+        S[3, c] += t0
+        S[4, c] += t1
+        S[5, c] += t2
+    S[9, NX + 1] -= kx
+    S[9, NX + 3] += kx
+    S[10, NX + 0] -= ky
+    S[10, NX + 2] += ky
+    S[11, NX + 0] -= kz
+    S[11, NX + 1] += kz
+    S[11, NX + 2] -= kz
+    S[11, NX + 3] += kz
+
+
+@njit(**JIT)
+def rk4_step_jac(x, u, prm, h, out, A, B, scratch, jscratch):
+    """out = F(x, u) and its exact Jacobians A = dF/dx, B = dF/du.
+
+    RK4 differentiated stage by stage (the variational equations integrated by the same RK4):
+    S_i = d k_i / d[x, u] = J(x_i) (d x_i / d[x, u]) + [0 | Ju(x_i)], with x_1 = x,
+    x_2 = x + h/2 k_1, x_3 = x + h/2 k_2, x_4 = x + h k_3.
+    scratch: (5, 12); jscratch: (5, 12, 16) holding S1..S4 and the stage map M.
+    """
+    k1 = scratch[0]
+    k2 = scratch[1]
+    k3 = scratch[2]
+    k4 = scratch[3]
+    xt = scratch[4]
+    S1 = jscratch[0]
+    S2 = jscratch[1]
+    S3 = jscratch[2]
+    S4 = jscratch[3]
+    M = jscratch[4]
+    nc = NX + NU
+    # stage 1: M = [I | 0]
+    for i in range(NX):
+        for j in range(nc):
+            M[i, j] = 0.0
+        M[i, i] = 1.0
+    f_cont(x, u, prm, k1)
+    _jc_mult(x, u, prm, M, S1)
+    # stage 2
+    for i in range(NX):
+        xt[i] = x[i] + 0.5 * h * k1[i]
+        for j in range(nc):
+            M[i, j] = 0.5 * h * S1[i, j]
+        M[i, i] += 1.0
+    f_cont(xt, u, prm, k2)
+    _jc_mult(xt, u, prm, M, S2)
+    # stage 3
+    for i in range(NX):
+        xt[i] = x[i] + 0.5 * h * k2[i]
+        for j in range(nc):
+            M[i, j] = 0.5 * h * S2[i, j]
+        M[i, i] += 1.0
+    f_cont(xt, u, prm, k3)
+    _jc_mult(xt, u, prm, M, S3)
+    # stage 4
+    for i in range(NX):
+        xt[i] = x[i] + h * k3[i]
+        for j in range(nc):
+            M[i, j] = h * S3[i, j]
+        M[i, i] += 1.0
+    f_cont(xt, u, prm, k4)
+    _jc_mult(xt, u, prm, M, S4)
+    h6 = h / 6.0
+    for i in range(NX):
+        out[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        for j in range(NX):
+            A[i, j] = h6 * (S1[i, j] + 2.0 * S2[i, j] + 2.0 * S3[i, j] + S4[i, j])
+        A[i, i] += 1.0
+        for j in range(NU):
+            c = NX + j
+            B[i, j] = h6 * (S1[i, c] + 2.0 * S2[i, c] + 2.0 * S3[i, c] + S4[i, c])
+
+
+class Model:
+    """Convenience wrapper (allocates; not for hot loops): x_next = model.step(x, u)."""
+
+    def __init__(self, params, sample_time_s: float):
+        self.params = params
+        self.prm = params.as_array()
+        self.h = float(sample_time_s)
+        self._scratch = np.zeros((5, NX))
+        self._jscratch = np.zeros((5, NX, NX + NU))
+
+    def deriv(self, x, u) -> np.ndarray:
+        out = np.zeros(NX)
+        f_cont(np.asarray(x, float), np.asarray(u, float), self.prm, out)
+        return out
+
+    def step(self, x, u, h: float | None = None) -> np.ndarray:
+        out = np.zeros(NX)
+        rk4_step(np.asarray(x, float), np.asarray(u, float), self.prm,
+                 self.h if h is None else float(h), out, self._scratch)
+        return out
+
+    def step_jac(self, x, u):
+        out = np.zeros(NX)
+        A = np.zeros((NX, NX))
+        B = np.zeros((NX, NU))
+        rk4_step_jac(np.asarray(x, float), np.asarray(u, float), self.prm, self.h, out, A, B,
+                     self._scratch, self._jscratch)
+        return out, A, B

@@ -1,0 +1,114 @@
+"""All frame conversions of the project, in one place.
+
+Paper frame: world north-west-up (x, y, z with z up), body forward-left-up (FLU); Euler angles
+ZYX (yaw psi, pitch theta, roll phi), R = Rz(psi) Ry(theta) Rx(phi) maps body to world (Eq. 1).
+PX4 frame: world north-east-down (NED), body forward-right-down (FRD), same ZYX convention.
+
+Both frames are the paper's rotated by pi about the x (north / forward) axis, an involution, so
+  world vectors   (x, y, z)       -> (x, -y, -z)          (position, velocity, acceleration)
+  Euler angles    (phi, th, psi)  -> (phi, -th, -psi)     (since Rx(pi) Rz(a) Rx(pi) = Rz(-a), ...)
+  body vectors    (p, q, r)       -> (p, -q, -r)          (body rates, torques)
+and each map is its own inverse. Quaternions are [w, x, y, z] (Hamilton, body -> world).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_FLIP = np.array([1.0, -1.0, -1.0])
+
+
+def world_paper_to_ned(v) -> np.ndarray:
+    """Position / velocity / acceleration: paper (north-west-up) -> NED."""
+    return np.asarray(v, dtype=float) * _FLIP
+
+
+world_ned_to_paper = world_paper_to_ned
+
+
+def euler_paper_to_ned(e) -> np.ndarray:
+    """[roll, pitch, yaw] of the paper's body in its world -> of the FRD body in NED."""
+    return np.asarray(e, dtype=float) * _FLIP
+
+
+euler_ned_to_paper = euler_paper_to_ned
+
+
+def body_paper_to_frd(v) -> np.ndarray:
+    """Body-frame vectors (rates, torques): FLU -> FRD."""
+    return np.asarray(v, dtype=float) * _FLIP
+
+
+body_frd_to_paper = body_paper_to_frd
+
+
+def state_paper_to_ned(x) -> dict:
+    """Paper state (12,) -> named NED/FRD quantities."""
+    x = np.asarray(x, dtype=float)
+    return {
+        "position_ned_m": world_paper_to_ned(x[0:3]),
+        "velocity_ned_m_s": world_paper_to_ned(x[3:6]),
+        "euler_ned_rad": euler_paper_to_ned(x[6:9]),
+        "euler_rate_ned_rad_s": euler_paper_to_ned(x[9:12]),
+    }
+
+
+def state_from_ned(position_ned_m, velocity_ned_m_s, euler_ned_rad, euler_rate_ned_rad_s) -> np.ndarray:
+    """Named NED quantities -> paper state (12,). Rates are Euler-angle rates (the model's p, q, r)."""
+    return np.concatenate([world_ned_to_paper(position_ned_m), world_ned_to_paper(velocity_ned_m_s),
+                           euler_ned_to_paper(euler_ned_rad), euler_ned_to_paper(euler_rate_ned_rad_s)])
+
+
+def rotation_matrix(euler) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll): body -> world (either frame pair)."""
+    phi, th, psi = (float(a) for a in euler)
+    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(th), math.sin(th),
+                              math.cos(psi), math.sin(psi))
+    return np.array([
+        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+        [-st, ct * sf, ct * cf],
+    ])
+
+
+def quat_from_euler(euler) -> np.ndarray:
+    """ZYX Euler [roll, pitch, yaw] -> unit quaternion [w, x, y, z]."""
+    phi, th, psi = (0.5 * float(a) for a in euler)
+    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(th), math.sin(th),
+                              math.cos(psi), math.sin(psi))
+    return np.array([cf * ct * cp + sf * st * sp, sf * ct * cp - cf * st * sp,
+                     cf * st * cp + sf * ct * sp, cf * ct * sp - sf * st * cp])
+
+
+def euler_from_quat(q) -> np.ndarray:
+    """Unit quaternion [w, x, y, z] -> ZYX Euler [roll, pitch, yaw] (pitch in [-pi/2, pi/2])."""
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-9:
+        raise ValueError(f"quaternion {q!r} is not a finite nonzero quaternion")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([roll, pitch, yaw])
+
+
+def body_rates_from_euler_rates(euler, euler_rates) -> np.ndarray:
+    """[p, q, r] body rates from ZYX Euler-angle rates (same frame pair): omega = W(euler) e_dot."""
+    phi, th, _ = (float(a) for a in euler)
+    dphi, dth, dpsi = (float(a) for a in euler_rates)
+    return np.array([dphi - math.sin(th) * dpsi,
+                     math.cos(phi) * dth + math.sin(phi) * math.cos(th) * dpsi,
+                     -math.sin(phi) * dth + math.cos(phi) * math.cos(th) * dpsi])
+
+
+def euler_rates_from_body_rates(euler, body_rates) -> np.ndarray:
+    """Inverse of ``body_rates_from_euler_rates`` (singular at pitch = +-90 deg)."""
+    phi, th, _ = (float(a) for a in euler)
+    p, q, r = (float(a) for a in body_rates)
+    ct = math.cos(th)
+    if abs(ct) < 1e-6:
+        raise ValueError("Euler-rate map is singular at pitch = +-90 deg")
+    sf, cf, tt = math.sin(phi), math.cos(phi), math.tan(th)
+    return np.array([p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct])
