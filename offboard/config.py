@@ -5,6 +5,7 @@ Every error names the file and the dotted key at fault (``ConfigError``). Sectio
 """
 from __future__ import annotations
 
+import difflib
 import math
 import os
 from pathlib import Path
@@ -74,7 +75,9 @@ class Section:
         if key in self.data:
             return self.data[key]
         if default is _REQUIRED:
-            raise self.error(key, "missing (required)")
+            near = difflib.get_close_matches(key, [str(k) for k in self.data], n=1, cutoff=0.75)
+            hint = f"; found {near[0]!r}: misspelt?" if near else ""
+            raise self.error(key, f"missing (required){hint}")
         return default
 
     def float(self, key: str, default: Any = None, *, lo: float | None = None, hi: float | None = None,

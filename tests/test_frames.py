@@ -1,0 +1,70 @@
+"""Frames: paper (north-west-up / FLU) <-> PX4 (NED / FRD), round trips and physics in both frames."""
+import numpy as np
+import pytest
+
+from offboard.model import frames
+from offboard.model.dynamics import Model
+from offboard.model.params import NU, NX
+
+
+def test_round_trips(rng):
+    for _ in range(100):
+        v = rng.normal(size=3)
+        np.testing.assert_array_equal(frames.world_ned_to_paper(frames.world_paper_to_ned(v)), v)
+        np.testing.assert_array_equal(frames.body_frd_to_paper(frames.body_paper_to_frd(v)), v)
+        e = rng.uniform([-1.5, -1.5, -3.1], [1.5, 1.5, 3.1])
+        np.testing.assert_allclose(frames.euler_from_quat(frames.quat_from_euler(e)), e, atol=1e-12)
+        x = rng.normal(size=NX)
+        s = frames.state_paper_to_ned(x)
+        x2 = frames.state_from_ned(s["position_ned_m"], s["velocity_ned_m_s"], s["euler_ned_rad"],
+                                   s["euler_rate_ned_rad_s"])
+        np.testing.assert_array_equal(x2, x)
+        w = rng.normal(size=3)
+        np.testing.assert_allclose(frames.euler_rates_from_body_rates(e, frames.body_rates_from_euler_rates(e, w)),
+                                   w, atol=1e-9)
+
+
+def test_rotation_consistency(rng):
+    """R_ned_frd = Rx(pi) R_paper Rx(pi): the Euler map of the module is exact, not small-angle."""
+    Rx = np.diag([1.0, -1.0, -1.0])
+    for _ in range(50):
+        e = rng.uniform([-1.5, -1.5, -3.1], [1.5, 1.5, 3.1])
+        np.testing.assert_allclose(frames.rotation_matrix(frames.euler_paper_to_ned(e)),
+                                   Rx @ frames.rotation_matrix(e) @ Rx, atol=1e-12)
+        q = frames.quat_from_euler(e)
+        w, x, y, z = q
+        Rq = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                       [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                       [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        np.testing.assert_allclose(Rq, frames.rotation_matrix(e), atol=1e-12)
+
+
+def test_physics_agrees_in_both_frames(params, rng):
+    """Acceleration from Eq. (1) in the paper frame, mapped to NED, equals the NED-frame physics:
+    a_ned = g e_down + R_ned_frd (0, 0, -Fz/m)."""
+    m = Model(params, 0.1)
+    for _ in range(50):
+        x = np.zeros(NX)
+        x[6:9] = rng.uniform([-1.0, -1.0, -3.0], [1.0, 1.0, 3.0])
+        u = rng.uniform(0, 7, NU)
+        a_paper = m.deriv(x, u)[3:6]
+        Fz = params.thrust_coeff_n * u.sum()
+        R = frames.rotation_matrix(frames.euler_paper_to_ned(x[6:9]))
+        a_ned = np.array([0, 0, params.gravity_m_s2]) + R @ np.array([0, 0, -Fz / params.mass_kg])
+        np.testing.assert_allclose(frames.world_paper_to_ned(a_paper), a_ned, atol=1e-12)
+
+
+def test_tilt_toward_north_accelerates_north(params):
+    """Nose down in FRD (negative pitch) moves a multicopter forward (north) in both frames."""
+    m = Model(params, 0.1)
+    e_ned = np.array([0.0, -0.2, 0.0])
+    x = np.zeros(NX)
+    x[6:9] = frames.euler_ned_to_paper(e_ned)
+    a = m.deriv(x, np.full(NU, params.u_hover))[3:6]
+    assert a[0] > 0.5  # north in the paper frame
+    assert frames.world_paper_to_ned(a)[0] > 0.5  # north in NED
+
+
+def test_bad_quaternion_raises():
+    with pytest.raises(ValueError, match="quaternion"):
+        frames.euler_from_quat([np.nan, 0, 0, 1])
