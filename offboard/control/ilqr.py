@@ -217,33 +217,30 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
             if cl > 0.0 or lam[k, NU + j] > 0.0:
                 lu[j] -= lam[k, NU + j] + mu[k, NU + j] * cl
                 Quu[j, j] += mu[k, NU + j]
-        # VA = V'xx A (A block upper triangular)
-        for j in range(NX):
-            rb = 3 * (j // 3 + 1)
-            for i in range(NX):
-                s = 0.0
-                for rr in range(rb):
-                    s += Vxx[i, rr] * Ak[rr, j]
-                VA[i, j] = s
-        # Qxx = tau l_xx + A^T V'xx A (symmetric: upper half, then mirror)
+        # Loops run with the contiguous index innermost (SIMD) and skip the known zeros of A:
+        # A[r, j] = 0 unless j >= 3 (r // 3).
+        # VA = V'xx A
         for i in range(NX):
-            rb = 3 * (i // 3 + 1)
-            for j in range(i, NX):
-                s = 0.0
-                for rr in range(rb):
-                    s += Ak[rr, i] * VA[rr, j]
-                Qxx[i, j] = s
-            Qxx[i, i] += 2.0 * tk * q[i]
+            for j in range(NX):
+                VA[i, j] = 0.0
+            for rr in range(NX):
+                v = Vxx[i, rr]
+                for j in range(3 * (rr // 3), NX):
+                    VA[i, j] += v * Ak[rr, j]
+        # Qxx = tau l_xx + A^T V'xx A ; Qx = tau l_x + A^T V'x  (Eq. 16)
         for i in range(NX):
-            for j in range(i):
-                Qxx[i, j] = Qxx[j, i]
-        # Qx = tau l_x + A^T V'x ; Qu = lu + B^T V'x
-        for i in range(NX):
-            rb = 3 * (i // 3 + 1)
-            s = 2.0 * tk * q[i] * (xs[k, i] - xr[k, i])
-            for rr in range(rb):
-                s += Ak[rr, i] * Vx[rr]
-            Qx[i] = s
+            for j in range(NX):
+                Qxx[i, j] = 0.0
+            Qxx[i, i] = 2.0 * tk * q[i]
+            Qx[i] = 2.0 * tk * q[i] * (xs[k, i] - xr[k, i])
+        for rr in range(NX):
+            vx = Vx[rr]
+            for i in range(3 * (rr // 3), NX):
+                a = Ak[rr, i]
+                Qx[i] += a * vx
+                for j in range(NX):
+                    Qxx[i, j] += a * VA[rr, j]
+        # Qu = tau l_u + C_u + B^T V'x
         for j in range(NU):
             s = lu[j]
             for rr in range(NX):
@@ -252,27 +249,29 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
         # VB = (V'xx + gamma I) B
         for i in range(NX):
             for j in range(NU):
-                s = gamma * Bk[i, j]
-                for rr in range(NX):
-                    s += Vxx[i, rr] * Bk[rr, j]
-                VB[i, j] = s
-        # Q~uu = tau l_uu + C_uu + B^T (V'xx + gamma I) B  (Eq. 21)
-        for a in range(NU):
-            for b in range(a, NU):
-                s = 0.0
-                for rr in range(NX):
-                    s += Bk[rr, a] * VB[rr, b]
-                Quu[a, b] += s
-                if b != a:
-                    Quu[b, a] = Quu[a, b]
-        # Q~ux = B^T (V'xx + gamma I) A = VB^T A  (Eq. 21, l_ux = 0)
+                VB[i, j] = gamma * Bk[i, j]
+            for rr in range(NX):
+                v = Vxx[i, rr]
+                for j in range(NU):
+                    VB[i, j] += v * Bk[rr, j]
+        # Q~uu = tau l_uu + C_uu + B^T (V'xx + gamma I) B ; Q~ux = B^T (V'xx + gamma I) A  (Eq. 21)
         for a in range(NU):
             for j in range(NX):
-                rb = 3 * (j // 3 + 1)
-                s = 0.0
-                for rr in range(rb):
-                    s += VB[rr, a] * Ak[rr, j]
-                Qux[a, j] = s
+                Qux[a, j] = 0.0
+        for rr in range(NX):
+            j0 = 3 * (rr // 3)
+            for a in range(NU):
+                ba = Bk[rr, a]
+                va = VB[rr, a]
+                for b in range(NU):
+                    Quu[a, b] += ba * VB[rr, b]
+                for j in range(j0, NX):
+                    Qux[a, j] += va * Ak[rr, j]
+        for a in range(NU):
+            for b in range(a + 1, NU):
+                m = 0.5 * (Quu[a, b] + Quu[b, a])
+                Quu[a, b] = m
+                Quu[b, a] = m
         if not _chol4(Quu, Lc):
             for a in range(NU):
                 for b in range(NU):
@@ -305,13 +304,19 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
             for a in range(NU):
                 s += Qux[a, i] * kk[a]
             Vx[i] = s
+        # VA <- Q~ux^T K, then V_xx = Q_xx + sym(Q~ux^T K)
+        for i in range(NX):
+            for j in range(NX):
+                VA[i, j] = 0.0
+            for a in range(NU):
+                qa = Qux[a, i]
+                for j in range(NX):
+                    VA[i, j] += qa * K[k, a, j]
         for i in range(NX):
             for j in range(i, NX):
-                s = Qxx[i, j]
-                for a in range(NU):
-                    s += 0.5 * (Qux[a, i] * K[k, a, j] + Qux[a, j] * K[k, a, i])
-                Vxx[i, j] = s
-                Vxx[j, i] = s
+                v = 0.5 * (Qxx[i, j] + Qxx[j, i]) + 0.5 * (VA[i, j] + VA[j, i])
+                Vxx[i, j] = v
+                Vxx[j, i] = v
         if not math.isfinite(Vx[0] + Vxx[0, 0] + kk[0] + kk[1] + kk[2] + kk[3]):
             return 2
     return 0

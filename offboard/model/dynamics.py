@@ -20,7 +20,7 @@ from numba import njit
 
 from offboard.model.params import NU, NX
 
-JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+JIT = dict(cache=True, nogil=True, fastmath={"contract", "reassoc", "nsz", "arcp"}, error_model="numpy")
 
 
 @njit(**JIT)
@@ -96,8 +96,9 @@ def rk4_step(x, u, prm, h, out, scratch):
 
 
 @njit(**JIT)
-def _jc_mult(x, u, prm, M, S):
-    """S = Jx(x, u) @ M + [0 | Ju(x, u)] for M (12, 16), using the sparsity of Eq. (1).
+def _jc_mult(x, u, prm, M, S, fout):
+    """S = Jx(x, u) @ M + [0 | Ju(x, u)] for M (12, 16), using the sparsity of Eq. (1);
+    fout = f(x, u) of Eq. (1) from the same trigonometry.
 
     Jx has nonzeros only in: d pos_dot/d vel (I), d acc/d angles (3x3), d angles_dot/d rates (I),
     d rates_dot/d rates (3x3). Ju has nonzeros in the acceleration rows (the thrust direction,
@@ -117,6 +118,28 @@ def _jc_mult(x, u, prm, M, S):
     sth = math.sin(x[7])
     cpsi = math.cos(x[8])
     spsi = math.sin(x[8])
+    g = prm[1]
+    d0 = cphi * sth * cpsi + sphi * spsi  # thrust direction in the world (Eq. 1)
+    d1 = cphi * sth * spsi - sphi * cpsi
+    d2 = cphi * cth
+    t0 = d0 * alpha / m
+    t1 = d1 * alpha / m
+    t2 = d2 * alpha / m
+    Mx = alpha * L * (-u[1] + u[3])
+    My = alpha * L * (-u[0] + u[2])
+    Mz = beta * (-u[0] + u[1] - u[2] + u[3])
+    fout[0] = x[3]
+    fout[1] = x[4]
+    fout[2] = x[5]
+    fout[3] = d0 * Fm
+    fout[4] = d1 * Fm
+    fout[5] = d2 * Fm - g
+    fout[6] = x[9]
+    fout[7] = x[10]
+    fout[8] = x[11]
+    fout[9] = (Iy - Iz) * x[10] * x[11] / Ix + Mx / Ix
+    fout[10] = (Iz - Ix) * x[9] * x[11] / Iy + My / Iy
+    fout[11] = (Ix - Iy) * x[9] * x[10] / Iz + Mz / Iz
     # d acc / d (phi, theta, psi)
     a00 = (-sphi * sth * cpsi + cphi * spsi) * Fm
     a01 = (cphi * cth * cpsi) * Fm
@@ -127,10 +150,7 @@ def _jc_mult(x, u, prm, M, S):
     a20 = -sphi * cth * Fm
     a21 = -cphi * sth * Fm
     a22 = 0.0
-    # thrust direction per unit u: d acc / d u_j (same for all j)
-    t0 = (cphi * sth * cpsi + sphi * spsi) * alpha / m
-    t1 = (cphi * sth * spsi - sphi * cpsi) * alpha / m
-    t2 = cphi * cth * alpha / m
+    # thrust direction per unit u (t0, t1, t2 above): d acc / d u_j, same for all j
     # d rates_dot / d rates
     p = x[9]
     q = x[10]
@@ -207,32 +227,28 @@ def rk4_step_jac(x, u, prm, h, out, A, B, scratch, jscratch):
         for j in range(nc):
             M[i, j] = 0.0
         M[i, i] = 1.0
-    f_cont(x, u, prm, k1)
-    _jc_mult(x, u, prm, M, S1)
+    _jc_mult(x, u, prm, M, S1, k1)
     # stage 2
     for i in range(NX):
         xt[i] = x[i] + 0.5 * h * k1[i]
         for j in range(nc):
             M[i, j] = 0.5 * h * S1[i, j]
         M[i, i] += 1.0
-    f_cont(xt, u, prm, k2)
-    _jc_mult(xt, u, prm, M, S2)
+    _jc_mult(xt, u, prm, M, S2, k2)
     # stage 3
     for i in range(NX):
         xt[i] = x[i] + 0.5 * h * k2[i]
         for j in range(nc):
             M[i, j] = 0.5 * h * S2[i, j]
         M[i, i] += 1.0
-    f_cont(xt, u, prm, k3)
-    _jc_mult(xt, u, prm, M, S3)
+    _jc_mult(xt, u, prm, M, S3, k3)
     # stage 4
     for i in range(NX):
         xt[i] = x[i] + h * k3[i]
         for j in range(nc):
             M[i, j] = h * S3[i, j]
         M[i, i] += 1.0
-    f_cont(xt, u, prm, k4)
-    _jc_mult(xt, u, prm, M, S4)
+    _jc_mult(xt, u, prm, M, S4, k4)
     h6 = h / 6.0
     for i in range(NX):
         out[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
