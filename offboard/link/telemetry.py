@@ -1,0 +1,71 @@
+"""Vehicle telemetry -> the controller's state in the paper frame (converted once, here).
+
+``state_from_odometry`` reads MAVLink ODOMETRY (pose in MAV_FRAME_LOCAL_NED, velocity in the frame
+``child_frame_id`` names: MAV_FRAME_BODY_FRD as PX4 sends it, or LOCAL_NED), body rates FRD, and
+returns the 12-state of Eq. (1) (Euler-angle rates, paper frame). Anything non-finite, a quaternion
+that is not unit length, or an unsupported frame raises ``TelemetryError``: never used for control.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from offboard.model import frames
+
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_LOCAL_FRD = 20
+MAV_FRAME_BODY_FRD = 12
+
+
+class TelemetryError(ValueError):
+    """A telemetry message that must not be used for control."""
+
+
+def _finite(name: str, values) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise TelemetryError(f"{name}: non-finite field in {tuple(values)}")
+
+
+def state_from_odometry(msg, max_abs_position_m: float = 1e5, max_speed_m_s: float = 100.0,
+                        max_rate_rad_s: float = 50.0) -> np.ndarray:
+    if msg.frame_id != MAV_FRAME_LOCAL_NED:
+        raise TelemetryError(f"ODOMETRY.frame_id {msg.frame_id} unsupported (need MAV_FRAME_LOCAL_NED = 1)")
+    pos = (msg.x, msg.y, msg.z)
+    q = tuple(msg.q)
+    vel = (msg.vx, msg.vy, msg.vz)
+    w = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+    _finite("ODOMETRY position", pos)
+    _finite("ODOMETRY q", q)
+    _finite("ODOMETRY velocity", vel)
+    _finite("ODOMETRY body rates", w)
+    nq = math.sqrt(sum(c * c for c in q))
+    if abs(nq - 1.0) > 1e-3:
+        raise TelemetryError(f"ODOMETRY.q {q} is not a unit quaternion (|q| = {nq:.4f})")
+    if max(abs(c) for c in pos) > max_abs_position_m or max(abs(c) for c in vel) > max_speed_m_s \
+            or max(abs(c) for c in w) > max_rate_rad_s:
+        raise TelemetryError(f"ODOMETRY out of range: position {pos}, velocity {vel}, rates {w}")
+    e_ned = frames.euler_from_quat(q)
+    if msg.child_frame_id == MAV_FRAME_BODY_FRD:
+        vel_ned = frames.rotation_matrix(e_ned) @ np.asarray(vel, dtype=float)
+    elif msg.child_frame_id == MAV_FRAME_LOCAL_NED:
+        vel_ned = np.asarray(vel, dtype=float)
+    else:
+        raise TelemetryError(f"ODOMETRY.child_frame_id {msg.child_frame_id} unsupported "
+                             f"(MAV_FRAME_BODY_FRD = 12 or MAV_FRAME_LOCAL_NED = 1)")
+    edot_ned = frames.euler_rates_from_body_rates(e_ned, w)
+    return frames.state_from_ned(pos, vel_ned, e_ned, edot_ned)
+
+
+def odometry_fields_from_state(x) -> dict:
+    """The inverse map (paper state -> ODOMETRY fields, velocity in BODY_FRD), for vehicles and tests."""
+    s = frames.state_paper_to_ned(x)
+    e = s["euler_ned_rad"]
+    R = frames.rotation_matrix(e)
+    return {
+        "position_ned_m": s["position_ned_m"],
+        "q": frames.quat_from_euler(e),
+        "velocity_frd_m_s": R.T @ s["velocity_ned_m_s"],
+        "body_rate_frd_rad_s": frames.body_rates_from_euler_rates(e, s["euler_rate_ned_rad_s"]),
+    }
