@@ -8,8 +8,10 @@ T, input held over the period), the same for every method.
 Methods (see ``offboard.control.baselines``): standalone iLQR (10 iterations, plan / execute with
 gains / re-plan), conventional NMPC (single shooting, SLSQP, exact adjoint gradient, hard bounds),
 and iLQR-MPC (``offboard.control.mpc.MPC``, 2 iterations, Eq. 12 as printed with alpha = 10).
-Variants (``--variants``, on by default): iLQR-MPC with the decaying tau schedule, the three methods
-with the flatness reference, and iLQR-MPC with the project's controller.yaml settings.
+Variants (on by default, ``--no-variants`` skips them): iLQR-MPC with the decaying and with a
+uniform tau schedule, iLQR-MPC with the MPC row's weights (labelled: not Table 1's iLQR-MPC row),
+the three methods (and iLQR-MPC with decaying tau) on the flatness reference, and iLQR-MPC with
+the project's controller.yaml settings.
 
 Timing: every kernel is compiled (and every method run once on a throwaway instance) before the
 timed flights, so JIT compilation is excluded. A step's time is the controller's compute for that
@@ -17,11 +19,18 @@ period (reference window, warm start, optimization, policy); the solver time is 
 """
 from __future__ import annotations
 
+import os
+
+if "numpy" not in __import__("sys").modules:
+    # SLSQP's QP subproblems are small dense LAPACK calls (160 variables); on a 2-core machine a
+    # multithreaded BLAS only adds thread contention (measured: 2-5x slower NMPC under load).
+    # Only effective when numpy is not imported yet (the CLI path); an explicit setting wins.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import csv
 import json
 import math
-import os
 import platform
 import sys
 import time
@@ -43,6 +52,7 @@ LABELS = {"ilqr": "iLQR", "nmpc": "MPC (NMPC, SLSQP)", "ilqr_mpc": "iLQR-MPC"}
 COLORS = {"ilqr": "tab:blue", "nmpc": "tab:orange", "ilqr_mpc": "tab:green"}
 TRANSIENT_S = 5.0       # RMSE and max error are taken for t >= 5 s (after the start-up transient)
 STEADY_WINDOW_S = 5.0   # steady-state error: mean position error over the last 5 s
+SETTLE_BAND_M = 0.2     # settle time: from when on the position error stays below 0.2 m
 
 
 @dataclass(frozen=True)
@@ -77,6 +87,7 @@ class MethodRun:
     step_s: np.ndarray       # (K,) controller compute time per period
     iterations: np.ndarray   # (K,)
     plan_violation: np.ndarray  # (K,)
+    status: np.ndarray       # (K,) solver status names ("" for periods without optimization)
 
     def position_error_m(self) -> np.ndarray:
         return np.linalg.norm(self.x[:, 0:3] - self.x_ref[:, 0:3], axis=1)
@@ -95,9 +106,12 @@ class Metrics:
     max_err_pos_m: float         # t >= 5 s
     steady_state_err_m: float    # mean over the last 5 s
     rmse_angle_rad: float        # t >= 5 s
+    settle_time_s: float | None  # first t after which |p - p_d| < 0.2 m for good (None: never)
     max_bound_violation: float   # applied inputs (what the plant got)
-    max_command_violation: float  # commands / plans before clipping
+    max_command_violation: float  # the method's command before clipping
+    max_plan_violation: float    # any knot of any plan (iLQR-family AL plans), before clipping
     iterations_total: int
+    status_counts: dict          # solver status name -> number of periods
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -113,6 +127,13 @@ def metrics(run: MethodRun, params: VehicleParams) -> Metrics:
     viol = np.maximum(run.u - params.u_max, params.u_min - run.u)
     cviol = np.maximum(run.u_command - params.u_max, params.u_min - run.u_command)
     ms = run.step_s * 1e3
+    outside = np.nonzero(e >= SETTLE_BAND_M)[0]
+    if len(outside) == 0:
+        settle = 0.0
+    elif outside[-1] == len(e) - 1:
+        settle = None
+    else:
+        settle = float(run.t_s[outside[-1] + 1])
     return Metrics(
         solver_time_s=float(run.step_s.sum()),
         median_step_ms=float(np.median(ms)),
@@ -122,9 +143,12 @@ def metrics(run: MethodRun, params: VehicleParams) -> Metrics:
         max_err_pos_m=float(e[after].max()),
         steady_state_err_m=float(e[steady].mean()),
         rmse_angle_rad=float(np.sqrt(np.mean(ea[after] ** 2))),
+        settle_time_s=settle,
         max_bound_violation=float(max(0.0, viol.max())),
-        max_command_violation=float(max(0.0, cviol.max(), run.plan_violation.max())),
+        max_command_violation=float(max(0.0, cviol.max())),
+        max_plan_violation=float(max(0.0, run.plan_violation.max())),
         iterations_total=int(run.iterations.sum()),
+        status_counts={str(s): int(n) for s, n in zip(*np.unique(run.status, return_counts=True)) if s},
     )
 
 
@@ -174,7 +198,7 @@ def build(method: str, params: VehicleParams, sc: Scenario, ref: TabulatedRefere
 
 def fly_method(controller, ref: TabulatedReference, params: VehicleParams, duration_s: float,
                x0=None, progress=None) -> tuple:
-    """Closed loop on the paper's model: arrays (t, x, x_ref, u, u_cmd, step_s, iters, viol)."""
+    """Closed loop on the paper's model: arrays (t, x, x_ref, u, u_cmd, step_s, iters, viol, status)."""
     T = controller.T
     K = int(round(duration_s / T))
     plant = Model(params, T)
@@ -185,6 +209,7 @@ def fly_method(controller, ref: TabulatedReference, params: VehicleParams, durat
     step_s = np.zeros(K)
     iters = np.zeros(K, dtype=int)
     viol = np.zeros(K)
+    status = np.empty(K, dtype=object)
     if x0 is not None:
         x[0] = x0
     for k in range(K):
@@ -194,13 +219,14 @@ def fly_method(controller, ref: TabulatedReference, params: VehicleParams, durat
         step_s[k] = s.solve_time_s
         iters[k] = s.iterations
         viol[k] = s.plan_violation
+        status[k] = s.status
         x[k + 1] = plant.step(x[k], s.u)
         if not np.all(np.isfinite(x[k + 1])):
             raise RuntimeError(f"{type(controller).__name__}: state became non-finite at t = {t[k + 1]:.1f} s")
         if progress is not None:
             progress()
     x_ref = ref.at(t)[0]
-    return t, x, x_ref, u, uc, step_s, iters, viol
+    return t, x, x_ref, u, uc, step_s, iters, viol, status.astype(str)
 
 
 def warm_up(params: VehicleParams, sc: Scenario, base: ControllerConfig, nmpc: NMPCSettings) -> None:
@@ -239,6 +265,13 @@ def row_specs(variants: bool, base: ControllerConfig, sc: Scenario) -> list[RowS
     other = "flatness" if sc.reference == "zero_angle" else "zero_angle"
     rows.append(RowSpec("ilqr_mpc_tau_decaying", "ilqr_mpc", "iLQR-MPC, tau decaying (n/i)",
                         sc.reference, paper.with_(tau_schedule="decaying")))
+    rows.append(RowSpec("ilqr_mpc_tau_uniform", "ilqr_mpc", "iLQR-MPC, tau = 1 (no Eq. 12)",
+                        sc.reference, paper.with_(tau_schedule="uniform")))
+    w = TABLE1_WEIGHTS["nmpc"]
+    rows.append(RowSpec("ilqr_mpc_nmpc_weights", "ilqr_mpc",
+                        "iLQR-MPC with the MPC row's weights (not Table 1's iLQR-MPC row), tau = 1",
+                        sc.reference, paper.with_(q_diag=w.q_diag, r_diag=w.r_diag, qf_diag=w.qf_diag,
+                                                  tau_schedule="uniform")))
     for m in METHODS:
         rows.append(RowSpec(f"{m}_{other}", m, f"{LABELS[m]}, {other} reference", other,
                             paper.with_(reference=other) if m == "ilqr_mpc" else None))
@@ -277,8 +310,8 @@ def run_comparison(params: VehicleParams, sc: Scenario, base: ControllerConfig, 
         ctrl, settings = build(spec.method, params, sc, ref, base, nmpc, spec.mpc_config)
         settings["reference"] = spec.reference
         cb = (lambda: progress(spec.key)) if progress is not None else None
-        t, x, xr, u, uc, step_s, iters, viol = fly_method(ctrl, ref, params, sc.duration_s, progress=cb)
-        run = MethodRun(spec.key, spec.method, spec.label, settings, t, x, xr, u, uc, step_s, iters, viol)
+        arrays = fly_method(ctrl, ref, params, sc.duration_s, progress=cb)
+        run = MethodRun(spec.key, spec.method, spec.label, settings, *arrays)
         runs[spec.key] = run
         mets[spec.key] = metrics(run, params)
     return Comparison(sc, runs, mets, specs, time.perf_counter() - t_wall)
@@ -385,8 +418,10 @@ TABLE_COLUMNS = [
     ("median_step_ms", "median step [ms]"), ("p99_step_ms", "p99 step [ms]"),
     ("rmse_pos_m", "RMSE pos t>=5s [m]"), ("max_err_pos_m", "max pos err t>=5s [m]"),
     ("steady_state_err_m", "steady-state err (last 5 s) [m]"),
+    ("settle_time_s", "settle to 0.2 m [s]"),
     ("max_bound_violation", "max bound violation, applied"),
-    ("max_command_violation", "max violation before clipping"),
+    ("max_command_violation", "max command violation before clipping"),
+    ("max_plan_violation", "max plan violation (any knot)"),
 ]
 
 
@@ -417,6 +452,9 @@ def write_table(cmp: Comparison, out: Path) -> list[Path]:
     rows = table_rows(cmp)
     csv_path = out / "table1.csv"
     keys = [k for k, _ in TABLE_COLUMNS] + ["rmse_angle_rad", "max_step_ms", "iterations_total"]
+    for r in rows:
+        r["status_counts"] = ";".join(f"{k}={v}" for k, v in sorted(r["status_counts"].items()))
+    keys.append("status_counts")
     with open(csv_path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
         w.writeheader()
@@ -468,7 +506,8 @@ def to_json(cmp: Comparison, params: VehicleParams, files: list[Path]) -> dict:
         "nmpc_over_ilqr_mpc_solver_time": ratio_nmpc_over_ilqr_mpc(cmp),
         "timing_note": "JIT compile excluded (warm-up run first); step time = controller compute per period",
         "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(),
-                    "jit_disabled": os.environ.get("NUMBA_DISABLE_JIT", "0") == "1"},
+                    "jit_disabled": os.environ.get("NUMBA_DISABLE_JIT", "0") == "1",
+                    "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS")},
         "wall_s": cmp.wall_s,
         "files": [str(p) for p in files],
     }

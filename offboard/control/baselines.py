@@ -75,7 +75,7 @@ class ControlStep:
     optimized: bool          # an optimization ran this period (False: plan executed)
     iterations: int          # solver iterations this period (0 when only the policy ran)
     status: str              # solver status name ("" when no optimization ran)
-    plan_violation: float    # largest bound violation of the plan/command before clipping
+    plan_violation: float    # largest bound violation of a plan made this period (0 if none)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -140,7 +140,6 @@ class StandaloneILQR:
         u = np.clip(u_cmd, self.params.u_min, self.params.u_max)
         self._k += 1
         dt = time.perf_counter() - t0
-        viol = max(viol, float(np.max(np.maximum(u_cmd - self.params.u_max, self.params.u_min - u_cmd))), 0.0)
         return ControlStep(u=u, u_command=u_cmd, solve_time_s=dt, optimized=optimized, iterations=iters,
                            status=status, plan_violation=viol)
 
@@ -212,7 +211,7 @@ def shooting_cost_grad(x0, us, xr, ur, q, r, qf, prm, h, xs, A, B, lam, grad, sc
 @dataclass(frozen=True)
 class NMPCSettings:
     """SLSQP options for the conventional NMPC (scipy.optimize.minimize, method="SLSQP")."""
-    maxiter: int = 30      # SQP iterations per control step
+    maxiter: int = 100     # SQP iterations per control step (cap; most steps converge before it)
     ftol: float = 1e-6     # SLSQP's `ftol`: stop when the cost changes by less (absolute)
     warm_start: str = "shift"  # shift the previous solution one knot (tail: last input)
 
@@ -315,10 +314,10 @@ class ShootingNMPC:
         if not sol.success and sol.iterations < self.settings.maxiter:
             raise RuntimeError(f"NMPC (SLSQP) failed at t = {t_s:.2f} s: {sol.message}")
         u = sol.us[0].copy()
-        viol = float(max(0.0, np.max(u - self.params.u_max), np.max(self.params.u_min - u)))
+        viol = float(max(0.0, np.max(sol.us - self.params.u_max), np.max(self.params.u_min - sol.us)))
         return ControlStep(u=u, u_command=u.copy(), solve_time_s=sol.solve_time_s, optimized=True,
-                           iterations=sol.iterations, status="ok" if sol.success else sol.message,
-                           plan_violation=viol)
+                           iterations=sol.iterations,
+                           status="CONVERGED" if sol.success else "MAX_ITERATIONS", plan_violation=viol)
 
 
 __all__ = ["Weights", "TABLE1_WEIGHTS", "TABLE1_RUNTIME_S", "ControlStep", "StandaloneILQR",
