@@ -60,3 +60,23 @@ def test_paper_eq25_initial_sequence_flies(params):
     e = run.position_error_m()
     assert np.all(np.isfinite(run.x)) and np.all(run.u <= params.u_max) and np.all(run.u >= params.u_min)
     assert e[run.t_s >= 8.0].max() < 1e-4
+
+
+def test_mpc_runs_faster_than_its_sample_time(params):
+    """Control at 50 Hz with T = 0.1 s (re-plan every T, plan + feedback gains between): tracks as
+    well as at 10 Hz."""
+    from offboard.control.mpc import mpc_from_config
+
+    cfg = ControllerConfig.load()
+    mpc = mpc_from_config(params, cfg, Helix(), 12.0)
+    plant = Model(params, 0.02)
+    x = np.zeros(12)
+    errs = []
+    for k in range(600):
+        t = 0.02 * k
+        r = mpc.step(x, t)
+        x = plant.step(x, r.u)
+        xr, _ = mpc.reference.at(t + 0.02)
+        if t >= 5.0:
+            errs.append(np.linalg.norm(x[:3] - xr[0, :3]))
+    assert np.sqrt(np.mean(np.square(errs))) < 2e-5  # 10 Hz in-process: 4e-6

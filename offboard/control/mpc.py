@@ -15,7 +15,7 @@ from numba import njit
 
 from offboard.config import Section, default_config_dir, load_yaml
 from offboard.control.ilqr import ILQRSolver, SolveResult, SolverSettings, rollout, tau_schedule
-from offboard.model.dynamics import JIT
+from offboard.model.dynamics import JIT, rk4_step
 from offboard.model.params import NU, NX, VehicleParams
 
 
@@ -132,11 +132,57 @@ def _shift(xs, us, K, lam, mu, xs_fb, mu0):
         mu[N - 1, c] = mu0
 
 
+@njit(**JIT)
+def _shift_frac(xs, us, K, lam, mu, xs_fb, shift):
+    """Shift the plan by a fractional number of knots (control period shorter than T): knot k takes
+    the plan at k + shift, linearly interpolated; multipliers take the nearest knot. In place,
+    valid for shift >= 0 (sources lie at or after their targets)."""
+    N = us.shape[0]
+    for k in range(N + 1):
+        src = k + shift
+        i0 = int(src)
+        w = src - i0
+        if i0 >= N:
+            i0 = N - 1
+            w = 1.0
+        for i in range(NX):
+            xs_fb[k, i] = (1.0 - w) * xs[i0, i] + w * xs[i0 + 1, i]
+        if k < N:
+            j0 = i0 if i0 < N - 1 else N - 2
+            wu = w if i0 < N - 1 else 1.0
+            for j in range(NU):
+                us[k, j] = (1.0 - wu) * us[j0, j] + wu * us[j0 + 1, j]
+                for i in range(NX):
+                    K[k, j, i] = (1.0 - wu) * K[j0, j, i] + wu * K[j0 + 1, j, i]
+            near = i0 if w < 0.5 else min(i0 + 1, N - 1)
+            for c in range(2 * NU):
+                lam[k, c] = lam[near, c]
+                mu[k, c] = mu[near, c]
+
+
+@njit(**JIT)
+def _policy(xs, us, K, x, f, prm, T, xp, scratch, out):
+    """u = u_k + K_k (x - x_plan), f = elapsed knots since the solve (0 <= f < N); x_plan is the
+    plan's own state f knots in: knot k integrated under u_k for (f - k) T (same RK4 as the plan)."""
+    k = int(f)
+    w = f - k
+    if w > 0.0:
+        rk4_step(xs[k], us[k], prm, w * T, xp, scratch)
+    else:
+        for i in range(NX):
+            xp[i] = xs[k, i]
+    for j in range(NU):
+        s = us[k, j]
+        for i in range(NX):
+            s += K[k, j, i] * (x[i] - xp[i])
+        out[j] = s
+
+
 @dataclass
 class StepResult:
     u: np.ndarray               # applied input (clipped), shape (4,)
     u_unclipped: np.ndarray     # first input of the plan before clipping
-    solve: SolveResult
+    solve: SolveResult | None  # None on ticks between re-plans (plan + feedback gains)
 
     @property
     def clip_amount(self) -> float:
@@ -157,6 +203,8 @@ class MPC:
                                  replace(config.solver, max_iter=config.iterations))
         self._xs_fb = np.zeros((self.N + 1, NX))
         self._u_applied = np.zeros(NU)
+        self._u_plan = np.zeros(NU)
+        self._x_plan = np.zeros(NX)
         self._fb = 1.0 if config.warm_start == "feedback" else 0.0
         self.reset()
 
@@ -167,25 +215,59 @@ class MPC:
         s.K[:] = 0.0
         s.reset_multipliers()
         self._started = False
+        self._t_last = 0.0
 
     def step(self, x, t_s: float, max_iter: int | None = None) -> StepResult:
+        """One control tick at reference time t_s.
+
+        Every T (the paper's rate) the plan is re-solved: shifted by the elapsed knots (fractional
+        when ticks are irregular), rolled out from x, iterated. Ticks that come sooner (control
+        faster than 1/T) execute the current plan with its feedback gains instead,
+        u = u_k + K_k (x - x_plan(t)), x_plan interpolated along the plan: re-solving a
+        zero-order-hold-T problem every 1/100 s keeps deferring its first knot and tracks badly."""
         s = self.solver
         x = np.asarray(x, dtype=float)
         if x.shape != (NX,) or not np.all(np.isfinite(x)):
             raise ValueError(f"MPC state must be 12 finite values, got {x!r}")
         t0 = time.perf_counter()
+        elapsed = (t_s - self._t_last) / self.T if self._started else 0.0
+        if self._started and not -1e-9 <= elapsed <= self.N:
+            self.reset()  # time went backwards or jumped past the plan: start over
+            elapsed = 0.0
+        if self._started and elapsed < 1.0 - 1e-6:
+            _policy(s.xs, s.us, s.K, x, elapsed, s.prm, self.T, self._x_plan, s.scratch, self._u_plan)
+            u_raw = self._u_plan.copy()
+            np.clip(u_raw, s.umin, s.umax, out=self._u_applied)
+            return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=None)
         self.reference.fill(t_s, self.T, s.xr, s.ur)
         s.x0[:] = x
         if self._started:
-            _shift(s.xs, s.us, s.K, s.lam, s.mu, self._xs_fb, s.settings.mu_initial)
+            if abs(elapsed - 1.0) < 1e-6:
+                _shift(s.xs, s.us, s.K, s.lam, s.mu, self._xs_fb, s.settings.mu_initial)
+            else:
+                _shift_frac(s.xs, s.us, s.K, s.lam, s.mu, self._xs_fb, elapsed)
             rollout(s.x0, s.us, s.xs, self._xs_fb, s.K, self._fb, s.prm, s.h, s.scratch)
         else:
             rollout(s.x0, s.us, s.xs, self._xs_fb, s.K, 0.0, s.prm, s.h, s.scratch)
             self._started = True
+        self._t_last = t_s
         res = s._iterate(max_iter, t0)
         u_raw = s.us[0].copy()
         np.clip(u_raw, s.umin, s.umax, out=self._u_applied)
         return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=res)
+
+    def plan_state(self, dt_s: float) -> np.ndarray:
+        """The plan's state dt_s after the last solve (knot integrated under its input)."""
+        s = self.solver
+        f = min(max(dt_s / self.T, 0.0), float(self.N) - 1e-9)
+        k = int(f)
+        out = np.zeros(NX)
+        rk4_step(s.xs[k], s.us[k], s.prm, (f - k) * self.T, out, np.zeros((5, NX)))
+        return out
+
+    @property
+    def last_solve_t_s(self) -> float:
+        return self._t_last
 
 
 def mpc_from_config(params: VehicleParams, config: ControllerConfig, traj, duration_s: float) -> MPC:

@@ -1,0 +1,367 @@
+"""The MAVLink connection to one vehicle: transport by URL, peer lock, telemetry, commands, tlog.
+
+URLs (as pymavlink's): ``udpin:HOST:PORT`` (listen; the first vehicle heartbeat locks the peer
+address), ``udpout:HOST:PORT`` (send first), ``tcp:HOST:PORT``, ``serial:/dev/ttyUSB0:921600`` or a
+bare device path (baud from ``baud``). MAVLink 2 from the first frame (MAVLINK20 is set before
+pymavlink is imported). Only frames from the locked vehicle (sysid, compid and address) are used;
+everything else is counted and dropped. Nothing here blocks except ``poll``/the wait helpers, which
+take a timeout; all time comes from the injected ``clock``.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import math  # noqa: E402
+import select  # noqa: E402
+import socket  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+
+import numpy as np  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from offboard.link import px4  # noqa: E402
+from offboard.link.telemetry import TelemetryError, state_from_odometry  # noqa: E402
+
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+
+
+class LinkError(RuntimeError):
+    """The link cannot be opened or the vehicle does not answer."""
+
+
+def parse_url(url: str, baud: int = 921600) -> tuple[str, str, int]:
+    """-> (kind, host or device, port or baud)."""
+    if url.startswith("/dev/") or url.startswith("COM"):
+        return "serial", url, int(baud)
+    kind, _, rest = url.partition(":")
+    if kind == "serial":
+        dev, _, b = rest.rpartition(":")
+        if not dev or not b.isdigit():
+            dev, b = rest, str(baud)
+        return "serial", dev, int(b)
+    if kind not in ("udpin", "udpout", "tcp"):
+        raise LinkError(f"connection URL {url!r}: unknown scheme {kind!r} (udpin:, udpout:, tcp:, serial:)")
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise LinkError(f"connection URL {url!r}: expected {kind}:HOST:PORT")
+    return kind, host, int(port)
+
+
+class _UdpTransport:
+    def __init__(self, kind: str, host: str, port: int):
+        self.kind = kind
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        try:
+            if kind == "udpin":
+                self.sock.bind((host, port))
+                self.peer = None
+            else:
+                self.sock.bind(("0.0.0.0", 0))
+                self.peer = (socket.gethostbyname(host), port)
+        except OSError as exc:
+            self.sock.close()
+            raise LinkError(f"{kind}:{host}:{port}: cannot open UDP socket: {exc.strerror or exc}") from exc
+        self.sock.setblocking(False)
+        self.locked = kind == "udpout"
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def recv(self):
+        out = []
+        for _ in range(512):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ICMP port unreachable on udpout before the vehicle is up
+                break
+            out.append((data, addr))
+        return out
+
+    def send(self, buf: bytes) -> bool:
+        if self.peer is None:
+            return False
+        try:
+            self.sock.sendto(buf, self.peer)
+            return True
+        except OSError:
+            return False
+
+    def accept_from(self, addr) -> bool:
+        return self.peer is None or addr == self.peer
+
+    def lock(self, addr) -> None:
+        self.peer = addr
+        self.locked = True
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class _StreamTransport:
+    """TCP socket or serial port: one peer by construction."""
+
+    def __init__(self, kind: str, where: str, arg: int):
+        self.kind = kind
+        self.locked = True
+        self.peer = where
+        if kind == "tcp":
+            try:
+                self.sock = socket.create_connection((where, arg), timeout=5.0)
+            except OSError as exc:
+                raise LinkError(f"tcp:{where}:{arg}: cannot connect: {exc.strerror or exc}") from exc
+            self.sock.setblocking(False)
+            self._fd = self.sock
+        else:
+            try:
+                import serial  # pyserial
+            except ImportError as exc:
+                raise LinkError("serial links need pyserial (pip install pyserial)") from exc
+            try:
+                self._fd = serial.Serial(where, baudrate=arg, timeout=0)
+            except (OSError, ValueError) as exc:
+                raise LinkError(f"serial {where} at {arg} baud: cannot open: {exc}") from exc
+            self.sock = None
+
+    def fileno(self) -> int:
+        return self._fd.fileno()
+
+    def recv(self):
+        try:
+            data = self._fd.recv(65535) if self.sock is not None else self._fd.read(65535)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            return []
+        return [(data, self.peer)] if data else []
+
+    def send(self, buf: bytes) -> bool:
+        try:
+            if self.sock is not None:
+                self.sock.sendall(buf)
+            else:
+                self._fd.write(buf)
+            return True
+        except OSError:
+            return False
+
+    def accept_from(self, addr) -> bool:
+        return True
+
+    def lock(self, addr) -> None:
+        pass
+
+    def close(self) -> None:
+        self._fd.close()
+
+
+@dataclass
+class Telemetry:
+    """Latest vehicle state as the link saw it (times: our clock, and the vehicle's boot time)."""
+    x: np.ndarray | None = None            # paper-frame state from ODOMETRY
+    x_time_usec: int = -1                  # vehicle time of x
+    x_received_s: float = -math.inf       # our clock when x arrived
+    heartbeat_s: float = -math.inf
+    custom_mode: int = 0
+    base_mode: int = 0
+    system_status: int = 0
+    landed_state: int = 0                  # MAV_LANDED_STATE: 1 on ground, 2 in air, 3 takeoff, 4 landing
+    params: dict = field(default_factory=dict)
+    statustext: list = field(default_factory=list)
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & px4.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def mode(self) -> str:
+        return px4.mode_name(self.custom_mode)
+
+
+class VehicleLink:
+    def __init__(self, url: str, *, vehicle_sysid: int = 1, vehicle_compid: int = 1, source_system: int = 1,
+                 source_component: int = MAV_COMP_ID_ONBOARD_COMPUTER, baud: int = 921600, tlog=None,
+                 clock=time.monotonic, heartbeat_period_s: float = 1.0):
+        self.url = url
+        kind, where, arg = parse_url(url, baud)
+        self.transport = _UdpTransport(kind, where, arg) if kind.startswith("udp") else _StreamTransport(kind, where, arg)
+        self.vehicle_sysid = vehicle_sysid
+        self.vehicle_compid = vehicle_compid
+        self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self.mav.robust_parsing = True
+        self.tlog = tlog
+        self.clock = clock
+        self.tel = Telemetry()
+        self.heartbeat_period_s = heartbeat_period_s
+        self._next_heartbeat = -math.inf
+        self._acks: dict[int, list] = {}
+        self.counts = {"rx_frames": 0, "tx_frames": 0, "tx_failed": 0, "bad_data": 0, "foreign_address": 0,
+                       "foreign_system": 0, "bad_telemetry": 0, "stale_order": 0}
+        self.tx_by_type: dict[str, int] = {}
+        self.rx_by_type: dict[str, int] = {}
+        self.last_telemetry_error: str | None = None
+        self.on_message = None  # optional callback(msg) for every accepted frame
+
+    # ---------------------------------------------------------------- lifecycle
+    def close(self) -> None:
+        self.transport.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ---------------------------------------------------------------- sending
+    def send(self, msg) -> bool:
+        buf = msg.pack(self.mav)
+        ok = self.transport.send(buf)
+        if ok:
+            self.counts["tx_frames"] += 1
+            t = msg.get_type()
+            self.tx_by_type[t] = self.tx_by_type.get(t, 0) + 1
+            if self.tlog is not None:
+                self.tlog.write(buf)
+        else:
+            self.counts["tx_failed"] += 1
+        return ok
+
+    def heartbeat_if_due(self) -> None:
+        now = self.clock()
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + self.heartbeat_period_s
+            self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                                0, 0, mavlink.MAV_STATE_ACTIVE))
+
+    # ---------------------------------------------------------------- receiving
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Wait up to ``timeout_s`` for data; process everything available. Returns frames accepted."""
+        if timeout_s > 0:
+            try:
+                select.select([self.transport], [], [], timeout_s)
+            except InterruptedError:
+                pass
+        n = 0
+        for data, addr in self.transport.recv():
+            if not self.transport.accept_from(addr):
+                self.counts["foreign_address"] += 1
+                continue
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # robust parsing should not raise; count it if it does
+                self.counts["bad_data"] += 1
+                continue
+            for m in msgs:
+                n += self._accept(m, addr)
+        return n
+
+    def _accept(self, m, addr) -> int:
+        t = m.get_type()
+        if t == "BAD_DATA" or t.startswith("UNKNOWN"):
+            self.counts["bad_data"] += 1
+            return 0
+        if (m.get_srcSystem(), m.get_srcComponent()) != (self.vehicle_sysid, self.vehicle_compid):
+            self.counts["foreign_system"] += 1
+            return 0
+        if not self.transport.locked:
+            if t != "HEARTBEAT":
+                return 0
+            self.transport.lock(addr)
+        self.counts["rx_frames"] += 1
+        self.rx_by_type[t] = self.rx_by_type.get(t, 0) + 1
+        if self.tlog is not None:
+            self.tlog.write(m.get_msgbuf())
+        now = self.clock()
+        tel = self.tel
+        if t == "HEARTBEAT":
+            tel.heartbeat_s = now
+            tel.custom_mode = m.custom_mode
+            tel.base_mode = m.base_mode
+            tel.system_status = m.system_status
+        elif t == "ODOMETRY":
+            if m.time_usec <= tel.x_time_usec:
+                self.counts["stale_order"] += 1  # duplicate, reordered or time going backwards
+            else:
+                try:
+                    tel.x = state_from_odometry(m)
+                    tel.x_time_usec = m.time_usec
+                    tel.x_received_s = now
+                except TelemetryError as exc:
+                    self.counts["bad_telemetry"] += 1
+                    self.last_telemetry_error = str(exc)
+        elif t == "EXTENDED_SYS_STATE":
+            tel.landed_state = m.landed_state
+        elif t == "COMMAND_ACK":
+            self._acks.setdefault(m.command, []).append(m.result)
+        elif t == "PARAM_VALUE":
+            tel.params[m.param_id] = (m.param_value, now)
+        elif t == "STATUSTEXT":
+            tel.statustext.append((now, m.severity, m.text))
+            del tel.statustext[:-100]
+        if self.on_message is not None:
+            self.on_message(m)
+        return 1
+
+    # ---------------------------------------------------------------- waits
+    def wait(self, predicate, timeout_s: float, what: str, keep_alive=None) -> None:
+        """Poll until predicate() is true; LinkError naming ``what`` on timeout. ``keep_alive`` is
+        called between polls (e.g. to keep a setpoint stream flowing)."""
+        deadline = self.clock() + timeout_s
+        while not predicate():
+            now = self.clock()
+            if now >= deadline:
+                raise LinkError(f"timed out after {timeout_s:.1f} s waiting for {what}")
+            self.heartbeat_if_due()
+            if keep_alive is not None:
+                keep_alive()
+            self.poll(min(0.02, deadline - now))
+
+    def wait_vehicle(self, timeout_s: float = 10.0) -> None:
+        self.wait(lambda: self.tel.heartbeat_s > -math.inf and self.tel.x is not None, timeout_s,
+                  f"a HEARTBEAT and ODOMETRY from system {self.vehicle_sysid}/{self.vehicle_compid} on {self.url}")
+
+    def command(self, cmd: int, params=(), timeout_s: float = 1.0, retries: int = 3, keep_alive=None) -> int:
+        """COMMAND_LONG -> the MAV_RESULT of its COMMAND_ACK (resent up to ``retries`` times)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self._acks.pop(cmd, None)
+        for attempt in range(retries):
+            self.send(self.mav.command_long_encode(self.vehicle_sysid, self.vehicle_compid, cmd, attempt, *p))
+            try:
+                self.wait(lambda: cmd in self._acks, timeout_s, f"COMMAND_ACK for command {cmd}", keep_alive)
+            except LinkError:
+                continue
+            results = self._acks.pop(cmd)
+            final = [r for r in results if r != mavlink.MAV_RESULT_IN_PROGRESS]
+            return final[-1] if final else results[-1]
+        raise LinkError(f"no COMMAND_ACK for command {cmd} after {retries} tries of {timeout_s:.1f} s")
+
+    def set_mode(self, mode: int, keep_alive=None) -> int:
+        main, sub = px4.decode_custom_mode(mode)
+        base = px4.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (px4.MAV_MODE_FLAG_SAFETY_ARMED if self.tel.armed else 0)
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE, (base, main, sub), keep_alive=keep_alive)
+
+    def arm(self, arm: bool = True, keep_alive=None) -> int:
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0,), keep_alive=keep_alive)
+
+    def read_param(self, name: str, timeout_s: float = 1.0, retries: int = 3, keep_alive=None) -> float:
+        self.tel.params.pop(name, None)
+        for _ in range(retries):
+            self.send(self.mav.param_request_read_encode(self.vehicle_sysid, self.vehicle_compid,
+                                                         name.encode(), -1))
+            try:
+                self.wait(lambda: name in self.tel.params, timeout_s, f"PARAM_VALUE {name}", keep_alive)
+                return float(self.tel.params[name][0])
+            except LinkError:
+                continue
+        raise LinkError(f"parameter {name} not answered after {retries} requests")
+
+    def request_interval(self, msg_id: int, rate_hz: float) -> None:
+        """SET_MESSAGE_INTERVAL (fire and forget: the ACK is consumed by later waits)."""
+        self.send(self.mav.command_long_encode(self.vehicle_sysid, self.vehicle_compid,
+                                               mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
+                                               1e6 / rate_hz, 0, 0, 0, 0, 0))
