@@ -1,13 +1,15 @@
-"""`offboard` command line: demo | bench | compare."""
+"""`offboard` command line: demo | mission run | bench | compare | closed-loop."""
 from __future__ import annotations
 
 import argparse
 import json
 import sys
 
+import numpy as np
 
-def _cmd_demo(args) -> int:
-    """In-process closed loop on the paper's helix (until the daemon lands, the main job)."""
+
+def _cmd_closed_loop(args) -> int:
+    """In-process closed loop on the paper's helix (the paper's model as plant, no MAVLink)."""
     import numpy as np
 
     from offboard.config import ConfigError
@@ -47,6 +49,129 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _load_configs(args):
+    from offboard.control.mpc import ControllerConfig
+    from offboard.daemon import DaemonConfig
+    from offboard.model.params import VehicleParams
+
+    params = VehicleParams.load(getattr(args, "vehicle", None))
+    ctrl = ControllerConfig.load(getattr(args, "controller", None))
+    cfg = DaemonConfig.load(getattr(args, "daemon", None))
+    over = {}
+    if getattr(args, "interface", None):
+        over["interface"] = args.interface
+    if getattr(args, "rate", None):
+        over["rate_hz"] = args.rate
+    if getattr(args, "log_dir", None):
+        over["log_dir"] = args.log_dir
+    if getattr(args, "connect", None):
+        over["connect"] = args.connect
+    if getattr(args, "lockstep", False):
+        over["lockstep"] = True
+    if getattr(args, "reference", None):
+        ctrl = ctrl.with_(reference=args.reference)
+    return params, ctrl, cfg.with_(**over)
+
+
+def _print_summary(s: dict) -> None:
+    def f(v, scale=1.0, unit="", fmt="{:.3f}"):
+        return "-" if v is None else fmt.format(v * scale) + unit
+    print(f"mission {s['mission']!r}: {s['result']}")
+    print(f"  interface {s['interface']} at {s['rate_hz']:g} Hz{' (lockstep)' if s['lockstep'] else ''}, "
+          f"reference {s['reference']}")
+    print(f"  position RMSE (t >= {s.get('rmse_from_s', 5):g} s): {f(s.get('rmse_pos_m'), 1e3, ' mm')}   "
+          f"max error: {f(s.get('max_err_pos_m'), 1e3, ' mm')}")
+    print(f"  mission {s['duration_s']:.1f} s flown in {s['mission_wall_s']:.2f} s wall ({s['wall_s']:.1f} s in all); "
+          f"setpoints {s['setpoints_sent']}, "
+          f"overruns {s['overruns']}, bound violations {s['bound_violations']}")
+    print(f"  solve median {f(s['solve_ms_median'], 1, ' ms')}, p99 {f(s['solve_ms_p99'], 1, ' ms')}; "
+          f"loop latency p99 {f(s['latency_ms_p99'], 1, ' ms')}")
+    print(f"  run folder: {s['run_dir']}")
+    for k in ("path_3d", "position_error", "inputs", "solve_time"):
+        if k in s.get("files", {}):
+            print(f"    {k}: {s['files'][k]}")
+
+
+def _cmd_mission_run(args) -> int:
+    from offboard.config import ConfigError
+    from offboard.daemon import StopOnSignal, fly
+    from offboard.mission import load_mission
+    from offboard.simproc import SimProcess
+
+    try:
+        params, ctrl, cfg = _load_configs(args)
+        mission = load_mission(args.file, params)
+    except ConfigError as exc:
+        print(f"offboard: {exc}", file=sys.stderr)
+        return 2
+    if args.sim and args.connect:
+        print("offboard: --sim and --connect exclude each other", file=sys.stderr)
+        return 2
+    progress = None if args.json or not sys.stderr.isatty() else _Progress(mission)
+    sim = None
+    try:
+        with StopOnSignal() as stop:
+            if args.sim:
+                sim = SimProcess(lockstep=cfg.lockstep, step_s=cfg.period_s,
+                                 params={"COM_OBL_RC_ACT": 4, "COM_OF_LOSS_T": 1.0})
+                sim.__enter__()
+                cfg = cfg.with_(connect=sim.connect_url)
+            summary = fly(cfg, ctrl, params, mission.trajectory(), mission.duration_s, mission.name,
+                          progress=progress, stop_flag=stop)
+    except ConfigError as exc:
+        print(f"offboard: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if sim is not None:
+            sim.close()
+    if progress is not None:
+        progress.done()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_summary(summary)
+    return 0 if summary["result"] == "completed" else 1
+
+
+class _Progress:
+    """One status line on a terminal: segment, time, error, solve time."""
+
+    def __init__(self, mission):
+        self.mission = mission
+        self._last = 0.0
+
+    def __call__(self, flight, t_m, x):
+        import time as _t
+        now = _t.monotonic()
+        if now - self._last < 0.2:
+            return
+        self._last = now
+        _, seg = self.mission.segment_at(t_m)
+        xr, _ = flight.reference.at(t_m)
+        err = float(np.linalg.norm(x[:3] - xr[0, :3])) if x is not None else float("nan")
+        solve = flight.stats.solve_ms[-1] if flight.stats.solve_ms else float("nan")
+        sys.stderr.write(f"\r{seg[:24]:<24} t {t_m:6.1f}/{self.mission.duration_s:.1f} s  "
+                         f"err {err * 1e3:8.2f} mm  solve {solve:6.3f} ms ")
+        sys.stderr.flush()
+
+    def done(self):
+        sys.stderr.write("\n")
+
+
+def _cmd_demo(args) -> int:
+    """The README's main job: the built-in simulated vehicle (lockstep, loopback UDP), the paper's
+    helix mission flown by iLQR-MPC with the paper's direct inputs."""
+    from offboard.config import default_config_dir
+
+    args.file = str(default_config_dir() / "missions" / "helix.yaml")
+    args.sim = True
+    args.connect = None
+    args.lockstep = not args.real_time
+    args.interface = args.interface or "actuator"
+    args.reference = args.reference or "flatness"
+    return _cmd_mission_run(args)
+
+
 def _cmd_bench(args) -> int:
     from offboard.bench import run_bench
 
@@ -72,7 +197,29 @@ def main(argv: list[str] | None = None) -> int:
         return _cmd_compare(argv[1:])
     p = argparse.ArgumentParser(prog="offboard", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
-    d = sub.add_parser("demo", help="fly the paper's helix with iLQR-MPC and print the result")
+
+    def flight_args(sp):
+        sp.add_argument("--vehicle", help="vehicle YAML (default config/vehicle.yaml)")
+        sp.add_argument("--controller", help="controller YAML (default config/controller.yaml)")
+        sp.add_argument("--daemon", help="daemon YAML (default config/daemon.yaml)")
+        sp.add_argument("--interface", choices=("attitude_rate", "actuator"))
+        sp.add_argument("--rate", type=float, help="control rate in Hz")
+        sp.add_argument("--reference", choices=("flatness", "zero_angle"))
+        sp.add_argument("--log-dir", help="where run folders go (default runs/)")
+        sp.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+    dm = sub.add_parser("demo", help="the paper's helix flown over MAVLink against the built-in simulated vehicle")
+    flight_args(dm)
+    dm.add_argument("--real-time", action="store_true", help="pace the simulated vehicle to the wall clock")
+    ms = sub.add_parser("mission", help="missions: `offboard mission run FILE`")
+    msub = ms.add_subparsers(dest="mcmd", required=True)
+    mr = msub.add_parser("run", help="validate and fly a mission file")
+    mr.add_argument("file")
+    flight_args(mr)
+    mr.add_argument("--connect", help="vehicle URL (default from config/daemon.yaml)")
+    mr.add_argument("--sim", action="store_true", help="start the built-in sim-bridge on loopback for this run")
+    mr.add_argument("--lockstep", action="store_true", help="the vehicle runs lockstep (sim-bridge --lockstep)")
+    d = sub.add_parser("closed-loop", help="the paper's helix in-process (paper model as plant, no MAVLink)")
     d.add_argument("--vehicle", help="vehicle YAML (default config/vehicle.yaml)")
     d.add_argument("--controller", help="controller YAML (default config/controller.yaml)")
     d.add_argument("--duration", type=float, default=20.0, help="flight time in s (default 20)")
@@ -89,6 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.cmd == "demo":
         return _cmd_demo(args)
+    if args.cmd == "mission":
+        return _cmd_mission_run(args)
+    if args.cmd == "closed-loop":
+        return _cmd_closed_loop(args)
     if args.cmd == "bench":
         return _cmd_bench(args)
     return 2

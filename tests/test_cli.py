@@ -25,7 +25,7 @@ def test_bench_json_has_the_figures():
 
 
 def test_demo_json(tmp_path):
-    p = run_cli("demo", "--json", "--duration", "8")
+    p = run_cli("closed-loop", "--json", "--duration", "8")
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout)
     runs = {r["reference"]: r for r in d["runs"]}
@@ -35,7 +35,7 @@ def test_demo_json(tmp_path):
 def test_demo_reports_config_error(tmp_path):
     bad = tmp_path / "v.yaml"
     bad.write_text((ROOT / "config" / "vehicle.yaml").read_text().replace("mass_kg:", "mass_kgs:"))
-    p = run_cli("demo", "--vehicle", str(bad))
+    p = run_cli("closed-loop", "--vehicle", str(bad))
     assert p.returncode == 2
     assert str(bad) in p.stderr and "mass_kgs" in p.stderr
 

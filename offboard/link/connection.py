@@ -16,6 +16,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import math  # noqa: E402
 import select  # noqa: E402
 import socket  # noqa: E402
+import struct  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 
@@ -26,6 +27,21 @@ from offboard.link import px4  # noqa: E402
 from offboard.link.telemetry import TelemetryError, state_from_odometry  # noqa: E402
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
+
+
+_INT_PARAM_TYPES = {mavlink.MAV_PARAM_TYPE_UINT8: "<B", mavlink.MAV_PARAM_TYPE_INT8: "<b",
+                    mavlink.MAV_PARAM_TYPE_UINT16: "<H", mavlink.MAV_PARAM_TYPE_INT16: "<h",
+                    mavlink.MAV_PARAM_TYPE_UINT32: "<I", mavlink.MAV_PARAM_TYPE_INT32: "<i"}
+
+
+def param_value(m) -> float:
+    """PARAM_VALUE as a number. PX4 sends integer parameters bytewise (the int's bytes in the float
+    field), as MAVSDK and QGC decode them; reading the float directly would turn 4 into 5.6e-45."""
+    fmt = _INT_PARAM_TYPES.get(m.param_type)
+    if fmt is None:
+        return float(m.param_value)
+    raw = struct.pack("<f", m.param_value)
+    return float(struct.unpack(fmt, raw[:struct.calcsize(fmt)])[0])
 
 
 class LinkError(RuntimeError):
@@ -201,7 +217,7 @@ class VehicleLink:
         self._next_heartbeat = -math.inf
         self._acks: dict[int, list] = {}
         self.counts = {"rx_frames": 0, "tx_frames": 0, "tx_failed": 0, "bad_data": 0, "foreign_address": 0,
-                       "foreign_system": 0, "bad_telemetry": 0, "stale_order": 0}
+                       "foreign_system": 0, "bad_telemetry": 0, "odometry_not_newer": 0}
         self.tx_by_type: dict[str, int] = {}
         self.rx_by_type: dict[str, int] = {}
         self.last_telemetry_error: str | None = None
@@ -285,7 +301,7 @@ class VehicleLink:
             tel.system_status = m.system_status
         elif t == "ODOMETRY":
             if m.time_usec <= tel.x_time_usec:
-                self.counts["stale_order"] += 1  # duplicate, reordered or time going backwards
+                self.counts["odometry_not_newer"] += 1  # duplicate, reordered or time going backwards
             else:
                 try:
                     tel.x = state_from_odometry(m)
@@ -299,7 +315,7 @@ class VehicleLink:
         elif t == "COMMAND_ACK":
             self._acks.setdefault(m.command, []).append(m.result)
         elif t == "PARAM_VALUE":
-            tel.params[m.param_id] = (m.param_value, now)
+            tel.params[m.param_id] = (param_value(m), now)
         elif t == "STATUSTEXT":
             tel.statustext.append((now, m.severity, m.text))
             del tel.statustext[:-100]
@@ -322,8 +338,21 @@ class VehicleLink:
             self.poll(min(0.02, deadline - now))
 
     def wait_vehicle(self, timeout_s: float = 10.0) -> None:
+        """Wait for the vehicle's HEARTBEAT and a valid ODOMETRY (asked for with REQUEST_MESSAGE
+        every 0.5 s once the heartbeat is in: a lockstep vehicle sends telemetry only per step)."""
+        last_req = [-math.inf]
+
+        def ask():
+            now = self.clock()
+            if self.transport.locked and self.tel.x is None and now - last_req[0] > 0.5:
+                last_req[0] = now
+                self.send(self.mav.command_long_encode(self.vehicle_sysid, self.vehicle_compid,
+                                                       mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                       mavlink.MAVLINK_MSG_ID_ODOMETRY, 0, 0, 0, 0, 0, 0))
         self.wait(lambda: self.tel.heartbeat_s > -math.inf and self.tel.x is not None, timeout_s,
-                  f"a HEARTBEAT and ODOMETRY from system {self.vehicle_sysid}/{self.vehicle_compid} on {self.url}")
+                  f"a HEARTBEAT and ODOMETRY from system {self.vehicle_sysid}/{self.vehicle_compid} on {self.url}"
+                  + (f" (last ODOMETRY refused: {self.last_telemetry_error})" if self.last_telemetry_error else ""),
+                  ask)
 
     def command(self, cmd: int, params=(), timeout_s: float = 1.0, retries: int = 3, keep_alive=None) -> int:
         """COMMAND_LONG -> the MAV_RESULT of its COMMAND_ACK (resent up to ``retries`` times)."""

@@ -1,0 +1,524 @@
+"""The offboard flight: connect -> preflight -> stream -> OFFBOARD -> arm -> track -> land/hold.
+
+One loop at a fixed rate with a monotonic deadline (real time), or driven by the vehicle's time in
+the sim bridge's lockstep mode (one setpoint per telemetry step). Per tick: the newest state from
+the link, the MPC (``offboard.control``), the independent guard (``offboard.guard``), one setpoint
+built for that state (never a re-sent old one), a log row. Solve time, loop latency (state received
+-> setpoint sent) and overruns are measured.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from offboard.config import ConfigError, Section, default_config_dir, load_yaml
+from offboard.control.mpc import MPC, ControllerConfig
+from offboard.control.reference import tabulate
+from offboard.guard import Action, Guard, GuardConfig
+from offboard.link import px4
+from offboard.link.connection import LinkError, VehicleLink, mavlink
+from offboard.link.setpoints import (SetpointError, actuator_from_u, encode_actuator, encode_rate_thrust,
+                                     rate_thrust_from_plan, RateThrustSetpoint)
+from offboard.link.tlog import TlogWriter
+from offboard.model.params import NX, VehicleParams
+from offboard.runlog import RunLog
+
+log = logging.getLogger("offboard")
+
+SAFE_OBL_ACTIONS = {4: "Land", 5: "Hold"}  # COM_OBL_RC_ACT values that work without RC
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    connect: str = "udpin:127.0.0.1:14540"
+    vehicle_sysid: int = 1
+    vehicle_compid: int = 1
+    source_system: int = 1
+    source_component: int = 191
+    baud: int = 921600
+    interface: str = "attitude_rate"
+    rate_hz: float = 10.0
+    lockstep: bool = False
+    arm: bool = True
+    prestream_s: float = 1.0
+    end_action: str = "land"
+    end_timeout_s: float = 60.0
+    unsafe_params: str = "warn"
+    connect_timeout_s: float = 15.0
+    log_dir: str = "runs"
+    plots: bool = True
+    guard: GuardConfig = field(default_factory=GuardConfig)
+    source: str = "(defaults)"
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def with_(self, **kw) -> "DaemonConfig":
+        return replace(self, **kw)
+
+    @classmethod
+    def from_section(cls, s: Section) -> "DaemonConfig":
+        lk = s.section("link")
+        ct = s.section("control")
+        pf = s.section("preflight")
+        lg = s.section("logging")
+        c = cls(
+            connect=lk.str("connect", cls.connect),
+            vehicle_sysid=lk.int("vehicle_sysid", 1, lo=1, hi=255),
+            vehicle_compid=lk.int("vehicle_compid", 1, lo=0, hi=255),
+            source_system=lk.int("source_system", 1, lo=1, hi=255),
+            source_component=lk.int("source_component", 191, lo=1, hi=255),
+            baud=lk.int("baud", 921600, lo=1200),
+            interface=ct.str("interface", "attitude_rate", choices=("attitude_rate", "actuator")),
+            rate_hz=ct.float("rate_hz", 10.0, lo=2.0, hi=500.0),
+            lockstep=ct.bool("lockstep", False),
+            arm=ct.bool("arm", True),
+            prestream_s=ct.float("prestream_s", 1.0, lo=0.5, hi=10.0),
+            end_action=ct.str("end_action", "land", choices=("land", "hold")),
+            end_timeout_s=ct.float("end_timeout_s", 60.0, lo=1.0),
+            unsafe_params=pf.str("unsafe_params", "warn", choices=("warn", "refuse")),
+            connect_timeout_s=pf.float("connect_timeout_s", 15.0, lo=0.5),
+            log_dir=lg.str("dir", "runs"),
+            plots=lg.bool("plots", True),
+            guard=GuardConfig.from_section(s.section("guard")),
+            source=s.source,
+        )
+        for sec in (lk, ct, pf, lg):
+            sec.finish()
+        s.finish()
+        return c
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "DaemonConfig":
+        path = Path(path) if path is not None else default_config_dir() / "daemon.yaml"
+        return cls.from_section(Section(load_yaml(path), str(path)))
+
+
+class FlightAborted(RuntimeError):
+    pass
+
+
+@dataclass
+class FlightStats:
+    ticks: int = 0
+    setpoints_sent: int = 0
+    overruns: int = 0
+    solves: int = 0
+    solve_ms: list = field(default_factory=list)
+    latency_ms: list = field(default_factory=list)
+    clipped: int = 0
+    bound_violations: int = 0     # setpoints sent outside [u_min, u_max] (must stay 0)
+    solver_failures: int = 0
+    events: list = field(default_factory=list)
+
+
+class Flight:
+    """One mission flown over one link. ``run()`` returns the summary dict."""
+
+    def __init__(self, link: VehicleLink, params: VehicleParams, ctrl: ControllerConfig, cfg: DaemonConfig,
+                 trajectory, duration_s: float, name: str, runlog: RunLog, segment_at=None,
+                 progress=None, stop_flag=None):
+        self.link = link
+        self.params = params
+        self.ctrl = ctrl
+        self.cfg = cfg
+        self.name = name
+        self.duration_s = float(duration_s)
+        self.runlog = runlog
+        self.segment_at = segment_at
+        self.progress = progress
+        self.stop_flag = stop_flag or (lambda: None)
+        span = self.duration_s + (ctrl.horizon + 2) * ctrl.sample_time_s
+        self.reference = tabulate(trajectory, params, ctrl.reference, span, dt_s=ctrl.sample_time_s / 20.0)
+        self.mpc = MPC(params, ctrl, self.reference)
+        self.guard = Guard(cfg.guard, params)
+        self.stats = FlightStats()
+        self._last_state_usec = -1
+        self._t0_vehicle_s = None
+        self._next_tick = None
+        self._offboard_confirmed = False
+        self.result = "not started"
+
+    # ---------------------------------------------------------------- clock
+    def _vehicle_time_s(self) -> float:
+        return self.link.tel.x_time_usec * 1e-6
+
+    def now_s(self) -> float:
+        """Lockstep: the vehicle's time; real time: our monotonic clock."""
+        return self._vehicle_time_s() if self.cfg.lockstep else self.link.clock()
+
+    def event(self, text: str, level=logging.INFO) -> None:
+        t = self.now_s()
+        self.stats.events.append({"t_s": round(t, 4), "text": text})
+        log.log(level, text)
+
+    # ---------------------------------------------------------------- ticking
+    def _wait_tick(self) -> None:
+        """Block until the next tick is due (real time) or a new state arrived (lockstep)."""
+        link = self.link
+        if self.cfg.lockstep:
+            deadline = time.monotonic() + max(2.0, 10 * self.cfg.period_s)
+            while link.tel.x_time_usec <= self._last_state_usec:
+                link.heartbeat_if_due()
+                if time.monotonic() > deadline:
+                    raise FlightAborted("lockstep: no new telemetry step within "
+                                        f"{max(2.0, 10 * self.cfg.period_s):.1f} s")
+                link.poll(0.05)
+            return
+        now = link.clock()
+        if self._next_tick is None:
+            self._next_tick = now
+        while True:
+            link.heartbeat_if_due()
+            now = link.clock()
+            wait = self._next_tick - now
+            if wait <= 0:
+                break
+            link.poll(min(wait, 0.05))
+        link.poll(0.0)
+        late = now - self._next_tick
+        if late > self.cfg.period_s:
+            self.stats.overruns += 1
+            self._next_tick = now + self.cfg.period_s  # skip the missed ticks, keep the rate
+        else:
+            self._next_tick += self.cfg.period_s
+
+    def _state(self):
+        tel = self.link.tel
+        age = self.link.clock() - tel.x_received_s
+        return tel.x, age
+
+    # ---------------------------------------------------------------- setpoints
+    def _send_u(self, u, x_target=None) -> bool:
+        """Encode and send one setpoint for the current tick; False if refused by the encoder."""
+        link = self.link
+        try:
+            if self.cfg.interface == "actuator":
+                msg = encode_actuator(link.mav, actuator_from_u(u, self.params),
+                                      int(max(self.now_s(), 0.0) * 1e6), link.vehicle_sysid, link.vehicle_compid)
+            else:
+                sp = rate_thrust_from_plan(x_target, u, self.params)
+                msg = encode_rate_thrust(link.mav, sp, int(max(self.now_s(), 0.0) * 1e3),
+                                         link.vehicle_sysid, link.vehicle_compid)
+        except SetpointError as exc:
+            self.event(f"setpoint refused by encoder: {exc}", logging.WARNING)
+            return False
+        if np.any(u < self.params.u_min - 1e-9) or np.any(u > self.params.u_max + 1e-9):
+            self.stats.bound_violations += 1
+        link.send(msg)
+        self.stats.setpoints_sent += 1
+        return True
+
+    def _send_rates(self, rates_frd, thrust) -> bool:
+        link = self.link
+        try:
+            msg = encode_rate_thrust(link.mav, RateThrustSetpoint(tuple(float(v) for v in rates_frd), thrust),
+                                     int(max(self.now_s(), 0.0) * 1e3), link.vehicle_sysid, link.vehicle_compid)
+        except SetpointError as exc:
+            self.event(f"hover setpoint refused: {exc}", logging.WARNING)
+            return False
+        link.send(msg)
+        self.stats.setpoints_sent += 1
+        return True
+
+    def _idle_setpoint(self) -> None:
+        """Before OFFBOARD (and on the ground): a setpoint computed for the current state that asks
+        for nothing: zero thrust, level. Proof of life for the offboard gate."""
+        x, age = self._state()
+        if x is None or age > self.cfg.guard.stale_state_s:
+            return
+        self._last_state_usec = self.link.tel.x_time_usec
+        if self.cfg.interface == "actuator":
+            self._send_u(np.full(4, self.params.u_min), x)
+        else:
+            self._send_rates((0.0, 0.0, 0.0), 0.0)
+
+    def _keep_alive(self) -> None:
+        """Called while waiting for ACKs: keep the setpoint stream at its rate (new state only)."""
+        if self.cfg.lockstep:
+            if self.link.tel.x_time_usec > self._last_state_usec:
+                self._idle_setpoint()
+            return
+        now = self.link.clock()
+        if self._next_tick is None or now >= self._next_tick:
+            self._next_tick = now + self.cfg.period_s
+            self._idle_setpoint()
+
+    # ---------------------------------------------------------------- phases
+    def preflight(self) -> None:
+        link = self.link
+        try:
+            link.wait_vehicle(self.cfg.connect_timeout_s)
+        except LinkError as exc:
+            raise FlightAborted(f"no vehicle: {exc}") from exc
+        self.event(f"vehicle {link.vehicle_sysid}/{link.vehicle_compid} on {link.url}: mode {link.tel.mode}, "
+                   f"{'armed' if link.tel.armed else 'disarmed'}")
+        if not self.cfg.lockstep:  # a lockstep vehicle sends state after every step anyway
+            link.request_interval(mavlink.MAVLINK_MSG_ID_ODOMETRY, max(50.0, 2.0 * self.cfg.rate_hz))
+            link.request_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0)
+        problems = []
+        try:
+            loss_t = link.read_param("COM_OF_LOSS_T", keep_alive=self._keep_alive)
+            act = int(round(link.read_param("COM_OBL_RC_ACT", keep_alive=self._keep_alive)))
+            self.event(f"COM_OF_LOSS_T = {loss_t:.2f} s, COM_OBL_RC_ACT = {act}")
+            if act not in SAFE_OBL_ACTIONS:
+                problems.append(f"COM_OBL_RC_ACT = {act}: without RC only 4 (Land) or 5 (Hold) are safe")
+            if loss_t > 2.0:
+                problems.append(f"COM_OF_LOSS_T = {loss_t:.2f} s: a lost link goes unnoticed that long")
+        except LinkError as exc:
+            problems.append(f"cannot read failsafe parameters: {exc}")
+        for p in problems:
+            if self.cfg.unsafe_params == "refuse":
+                raise FlightAborted(f"preflight refused: {p}")
+            self.event(f"preflight warning: {p}", logging.WARNING)
+
+    def take_offboard(self) -> None:
+        link = self.link
+        # stream setpoints before asking for OFFBOARD (PX4's offboard gate)
+        n_pre = int(math.ceil(self.cfg.prestream_s * self.cfg.rate_hz))
+        for _ in range(n_pre):
+            self._wait_tick()
+            self._idle_setpoint()
+        res = link.set_mode(px4.OFFBOARD, keep_alive=self._keep_alive)
+        self.event(f"DO_SET_MODE OFFBOARD: {px4.result_name(res)}")
+        if res != mavlink.MAV_RESULT_ACCEPTED:
+            raise FlightAborted(f"OFFBOARD refused: {px4.result_name(res)}")
+        try:
+            link.wait(lambda: link.tel.custom_mode == px4.OFFBOARD, 3.0, "HEARTBEAT showing OFFBOARD",
+                      self._keep_alive)
+        except LinkError as exc:
+            raise FlightAborted(str(exc)) from exc
+        self._offboard_confirmed = True
+        if self.cfg.arm and not link.tel.armed:
+            res = link.arm(True, keep_alive=self._keep_alive)
+            self.event(f"ARM: {px4.result_name(res)}")
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                raise FlightAborted(f"arming refused: {px4.result_name(res)}")
+            try:
+                link.wait(lambda: link.tel.armed, 3.0, "HEARTBEAT showing armed", self._keep_alive)
+            except LinkError as exc:
+                raise FlightAborted(str(exc)) from exc
+
+    def track(self) -> None:
+        link = self.link
+        cfg = self.cfg
+        self._t0_vehicle_s = None
+        t0_clock = None
+        while True:
+            if self.stop_flag():
+                raise FlightAborted(f"stopped: {self.stop_flag()}")
+            self._wait_tick()
+            if link.tel.custom_mode != px4.OFFBOARD:
+                raise FlightAborted(f"vehicle left OFFBOARD (now {link.tel.mode}); not fighting it")
+            x, age = self._state()
+            now = self.now_s()
+            if t0_clock is None:
+                t0_clock = now
+            t_m = now - t0_clock
+            if t_m > self.duration_s + 1e-9:
+                return
+            self.stats.ticks += 1
+            fresh = x is not None and link.tel.x_time_usec > self._last_state_usec
+            if not fresh and cfg.lockstep:
+                continue
+            u = None
+            r = None
+            solve_failed = False
+            if x is not None and np.all(np.isfinite(x)) and age <= cfg.guard.stale_state_s:
+                try:
+                    r = self.mpc.step(x, t_m)
+                    u = r.u
+                    if r.solve is not None:
+                        self.stats.solves += 1
+                        self.stats.solve_ms.append(r.solve.solve_time_s * 1e3)
+                        solve_failed = r.solve.failed
+                        if solve_failed:
+                            self.stats.solver_failures += 1
+                            self.mpc.reset()
+                    if r.clip_amount > 0:
+                        self.stats.clipped += 1
+                except (ValueError, FloatingPointError) as exc:
+                    solve_failed = True
+                    self.stats.solver_failures += 1
+                    self.event(f"MPC raised: {exc}", logging.WARNING)
+                    self.mpc.reset()
+            action = self.guard.decide(now, age, x, u, solve_failed)
+            if action is Action.PASS:
+                x_target = self.mpc.plan_state(t_m - self.mpc.last_solve_t_s + cfg.period_s)
+                self._send_u(u, x_target)
+            elif action is Action.HOVER:
+                if cfg.interface == "actuator":
+                    self._send_u(self.guard.hover_u(x))
+                else:
+                    self._send_rates(*self.guard.hover_rates_frd(x))
+            elif action is Action.FALLBACK:
+                raise FlightAborted(f"guard fallback: {self.guard.fallback_reason}")
+            # SILENT: nothing goes out on a stale state
+            if action in (Action.PASS, Action.HOVER):
+                self._last_state_usec = link.tel.x_time_usec
+                self.stats.latency_ms.append((link.clock() - link.tel.x_received_s) * 1e3)
+            self._log_row("mission", t_m, action, x, u, r)
+            if self.progress is not None:
+                self.progress(self, t_m, x)
+
+    def _log_row(self, phase, t_m, action, x, u, r) -> None:
+        xr, _ = self.reference.at(t_m)
+        xs = x if x is not None else np.full(NX, np.nan)
+        solved = r is not None and r.solve is not None
+        self.runlog.row([f"{self.now_s():.6f}", f"{t_m:.6f}", phase, action.value, int(solved),
+                         f"{r.solve.solve_time_s * 1e3:.4f}" if solved else "",
+                         r.solve.status.name if solved else "",
+                         f"{self.stats.latency_ms[-1]:.4f}" if self.stats.latency_ms else "",
+                         f"{r.solve.max_violation:.6g}" if solved else ""]
+                        + [f"{v:.9g}" for v in xs] + [f"{v:.9g}" for v in xr[0]]
+                        + [f"{v:.9g}" for v in (u if u is not None else np.full(4, np.nan))]
+                        + [f"{v:.9g}" for v in (r.u_unclipped if r is not None else np.full(4, np.nan))])
+
+    def finish(self, aborted: bool) -> None:
+        """Hand the vehicle over: Land (wait until landed and disarmed) or Hold."""
+        link = self.link
+        action = self.cfg.end_action if not aborted else self.cfg.guard.fallback
+        if not self._offboard_confirmed:
+            return
+        if link.tel.custom_mode not in (px4.OFFBOARD,) and aborted:
+            self.event(f"vehicle already in {link.tel.mode}; leaving it there")
+            return
+        mode = px4.LAND if action == "land" else px4.HOLD
+        keep = self._advance_keep_alive if self.cfg.lockstep else None
+        try:
+            res = link.set_mode(mode, keep_alive=keep)
+            self.event(f"DO_SET_MODE {px4.mode_name(mode)}: {px4.result_name(res)}")
+            if action == "land" and res == mavlink.MAV_RESULT_ACCEPTED:
+                link.wait(lambda: link.tel.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND and not link.tel.armed,
+                          self.cfg.end_timeout_s, "landed and disarmed", keep)
+                self.event("landed and disarmed")
+        except LinkError as exc:
+            self.event(f"hand-over incomplete: {exc}", logging.WARNING)
+
+    def _advance_keep_alive(self) -> None:
+        """Lockstep without setpoints (after OFFBOARD): ask the bridge to advance its time."""
+        if not hasattr(self, "_last_adv") or time.monotonic() - self._last_adv > 0.005:
+            self._last_adv = time.monotonic()
+            self.link.send(self.link.mav.command_long_encode(self.link.vehicle_sysid, self.link.vehicle_compid,
+                                                             mavlink.MAV_CMD_USER_1, 0, 0.2, 0, 0, 0, 0, 0, 0))
+
+    def run(self) -> dict:
+        wall0 = time.monotonic()
+        aborted = False
+        try:
+            self.preflight()
+            self.take_offboard()
+            self.event(f"mission '{self.name}' started ({self.duration_s:.1f} s, {self.cfg.interface}, "
+                       f"{self.cfg.rate_hz:g} Hz{', lockstep' if self.cfg.lockstep else ''})")
+            m0 = time.monotonic()
+            try:
+                self.track()
+            finally:
+                self.mission_wall_s = time.monotonic() - m0
+            self.result = "completed"
+            self.event("mission completed")
+        except FlightAborted as exc:
+            aborted = True
+            self.result = f"aborted: {exc}"
+            self.event(self.result, logging.WARNING)
+        except LinkError as exc:
+            aborted = True
+            self.result = f"aborted: link: {exc}"
+            self.event(self.result, logging.ERROR)
+        finally:
+            try:
+                self.finish(aborted)
+            finally:
+                self.wall_s = time.monotonic() - wall0
+        return self.summary()
+
+    def summary(self) -> dict:
+        d = self.runlog.load() if self.runlog._csv_file is None else None
+        st = self.stats
+        s = {"mission": self.name, "result": self.result, "interface": self.cfg.interface,
+             "rate_hz": self.cfg.rate_hz, "lockstep": self.cfg.lockstep, "reference": self.ctrl.reference,
+             "duration_s": self.duration_s, "wall_s": round(getattr(self, "wall_s", 0.0), 3),
+             "mission_wall_s": round(getattr(self, "mission_wall_s", 0.0), 3),
+             "ticks": st.ticks, "setpoints_sent": st.setpoints_sent, "overruns": st.overruns,
+             "solves": st.solves, "solver_failures": st.solver_failures, "clipped_ticks": st.clipped,
+             "bound_violations": st.bound_violations,
+             "solve_ms_median": _q(st.solve_ms, 50), "solve_ms_p99": _q(st.solve_ms, 99),
+             "latency_ms_median": _q(st.latency_ms, 50), "latency_ms_p99": _q(st.latency_ms, 99),
+             "guard": dict(self.guard.counts), "guard_faults": dict(self.guard.faults),
+             "link": dict(self.link.counts), "tx_by_type": dict(self.link.tx_by_type),
+             "rx_by_type": dict(self.link.rx_by_type), "events": st.events}
+        if self.link.tlog is not None:
+            s["tlog_frames"] = self.link.tlog.frames
+            s["tlog_errors"] = self.link.tlog.errors
+        del d
+        return s
+
+
+def _q(values, q):
+    return round(float(np.percentile(values, q)), 4) if values else None
+
+
+def tracking_figures(data: dict, t_from_s: float = 5.0) -> dict:
+    m = (data["phase"] == "mission") & (data["t_mission_s"] >= t_from_s - 1e-9)
+    x = np.stack([data[f"x{i}"] for i in range(3)], 1)
+    xr = np.stack([data[f"xr{i}"] for i in range(3)], 1)
+    e = np.linalg.norm(x - xr, axis=1)
+    em = e[m & np.isfinite(e)]
+    all_m = (data["phase"] == "mission") & np.isfinite(e)
+    return {"rmse_pos_m": float(np.sqrt(np.mean(em ** 2))) if em.size else None,
+            "max_err_pos_m": float(e[m & np.isfinite(e)].max()) if em.size else None,
+            "max_err_pos_all_m": float(e[all_m].max()) if np.any(all_m) else None,
+            "rmse_from_s": t_from_s}
+
+
+def fly(cfg: DaemonConfig, ctrl: ControllerConfig, params: VehicleParams, trajectory, duration_s: float,
+        name: str, progress=None, stop_flag=None) -> dict:
+    """Open the link, fly, write the run folder; returns the summary (also in summary.json)."""
+    try:
+        runlog = RunLog(cfg.log_dir, name)
+    except OSError as exc:
+        raise ConfigError(cfg.source, "logging.dir", str(exc)) from exc
+    tlog = TlogWriter(runlog.tlog_path)
+    link = VehicleLink(cfg.connect, vehicle_sysid=cfg.vehicle_sysid, vehicle_compid=cfg.vehicle_compid,
+                       source_system=cfg.source_system, source_component=cfg.source_component, baud=cfg.baud,
+                       tlog=tlog)
+    try:
+        flight = Flight(link, params, ctrl, cfg, trajectory, duration_s, name, runlog, progress=progress,
+                        stop_flag=stop_flag)
+        summary = flight.run()
+    finally:
+        link.close()
+        tlog.close()
+    runlog.close()
+    summary.update(tracking_figures(runlog.load()))
+    return runlog.finish(summary, params, plots=cfg.plots)
+
+
+class StopOnSignal:
+    """SIGINT/SIGTERM set a flag the flight loop checks every tick (then Land/Hold, flush, exit 0)."""
+
+    def __init__(self):
+        self.reason = None
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum, _frame):
+        self.reason = signal.Signals(signum).name
+
+    def __call__(self):
+        return self.reason
+
+    def __exit__(self, *exc):
+        for sig, h in self._old.items():
+            signal.signal(sig, h)

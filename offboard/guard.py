@@ -1,0 +1,156 @@
+"""The safety guard: independent of the MPC and simpler than it.
+
+Every tick it sees the state (and its age), the MPC's command and the solver status, and decides:
+  PASS     send the MPC's command
+  HOVER    send the guard's own level-attitude hover command for the current state
+  SILENT   send nothing (the state is stale or invalid: a setpoint built on it must not go out;
+           the vehicle's own offboard-loss failsafe takes over after COM_OF_LOSS_T)
+  FALLBACK ask the vehicle for the configured fallback mode (Hold or Land) and stop streaming
+Faults: stale or non-finite state, non-finite or out-of-bound command, solver failure, geofence
+breach. HOVER lasts at most ``hover_timeout_s`` of consecutive faults before FALLBACK; a geofence
+breach goes to FALLBACK at once. Every decision is counted.
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from offboard.config import Section
+from offboard.model import frames
+from offboard.model.mixer import u_from_wrench
+from offboard.model.params import VehicleParams
+
+
+class Action(enum.Enum):
+    PASS = "pass"
+    HOVER = "hover"
+    SILENT = "silent"
+    FALLBACK = "fallback"
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """A box in NED metres around home (down is negative above home)."""
+    north_min_m: float = -50.0
+    north_max_m: float = 50.0
+    east_min_m: float = -50.0
+    east_max_m: float = 50.0
+    down_min_m: float = -40.0   # highest point allowed
+    down_max_m: float = 1.0     # lowest (ground is 0)
+
+    def contains_ned(self, p_ned) -> bool:
+        n, e, d = (float(v) for v in p_ned)
+        return (self.north_min_m <= n <= self.north_max_m and self.east_min_m <= e <= self.east_max_m
+                and self.down_min_m <= d <= self.down_max_m)
+
+    @classmethod
+    def from_section(cls, s: Section) -> "Geofence":
+        g = cls(**{k: s.float(k, getattr(cls, k)) for k in
+                   ("north_min_m", "north_max_m", "east_min_m", "east_max_m", "down_min_m", "down_max_m")})
+        s.finish()
+        for lo, hi in (("north_min_m", "north_max_m"), ("east_min_m", "east_max_m"), ("down_min_m", "down_max_m")):
+            if getattr(g, lo) >= getattr(g, hi):
+                raise s.error(lo, f"must be below {hi}")
+        return g
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    stale_state_s: float = 0.3      # state older than this is never used for a setpoint
+    hover_timeout_s: float = 2.0    # consecutive faulty ticks tolerated with the hover command
+    fallback: str = "land"          # land | hold
+    geofence: Geofence = field(default_factory=Geofence)
+    level_gain_1_s: float = 4.0     # hover command: attitude -> rate / angular-acceleration gains
+    rate_damping_1_s: float = 8.0
+
+    @classmethod
+    def from_section(cls, s: Section) -> "GuardConfig":
+        g = cls(stale_state_s=s.float("stale_state_s", 0.3, lo=0.0, lo_open=True, hi=5.0),
+                hover_timeout_s=s.float("hover_timeout_s", 2.0, lo=0.0, hi=30.0),
+                fallback=s.str("fallback", "land", choices=("land", "hold")),
+                geofence=Geofence.from_section(s.section("geofence")),
+                level_gain_1_s=s.float("level_gain_1_s", 4.0, lo=0.0, lo_open=True),
+                rate_damping_1_s=s.float("rate_damping_1_s", 8.0, lo=0.0, lo_open=True))
+        s.finish()
+        return g
+
+
+class Guard:
+    def __init__(self, config: GuardConfig, params: VehicleParams):
+        self.config = config
+        self.params = params
+        self.counts = {a.value: 0 for a in Action}
+        self.faults: dict[str, int] = {}
+        self._fault_since: float | None = None
+        self.fallback_reason: str | None = None
+
+    def _fault(self, name: str) -> None:
+        self.faults[name] = self.faults.get(name, 0) + 1
+
+    def decide(self, now_s: float, state_age_s: float, x, u_cmd, solve_failed: bool) -> Action:
+        a = self._decide(now_s, state_age_s, x, u_cmd, solve_failed)
+        self.counts[a.value] += 1
+        return a
+
+    def _decide(self, now_s, state_age_s, x, u_cmd, solve_failed) -> Action:
+        if self.fallback_reason is not None:
+            return Action.FALLBACK
+        if x is None or not math.isfinite(state_age_s) or state_age_s > self.config.stale_state_s:
+            self._fault("stale_state")
+            return Action.SILENT
+        x = np.asarray(x, dtype=float)
+        if not np.all(np.isfinite(x)):
+            self._fault("non_finite_state")
+            return Action.SILENT
+        if not self.config.geofence.contains_ned(frames.world_paper_to_ned(x[0:3])):
+            self._fault("geofence")
+            self.fallback_reason = "geofence breach at NED " + np.array2string(
+                frames.world_paper_to_ned(x[0:3]), precision=2)
+            return Action.FALLBACK
+        bad = solve_failed
+        if solve_failed:
+            self._fault("solver_failure")
+        if u_cmd is None or not np.all(np.isfinite(u_cmd)):
+            self._fault("non_finite_command")
+            bad = True
+        elif np.any(np.asarray(u_cmd) < self.params.u_min - 1e-9) or np.any(np.asarray(u_cmd) > self.params.u_max + 1e-9):
+            self._fault("command_out_of_bounds")
+            bad = True
+        if not bad:
+            self._fault_since = None
+            return Action.PASS
+        if self._fault_since is None:
+            self._fault_since = now_s
+        if now_s - self._fault_since > self.config.hover_timeout_s:
+            self.fallback_reason = f"controller faults for more than {self.config.hover_timeout_s:.1f} s"
+            return Action.FALLBACK
+        return Action.HOVER
+
+    # ---------------------------------------------------------------- hover commands
+    def hover_u(self, x) -> np.ndarray:
+        """Rotor inputs that level the vehicle (PD on roll/pitch, damp yaw rate) with the thrust
+        that balances gravity at the current tilt; for the ``actuator`` interface."""
+        p = self.params
+        x = np.asarray(x, dtype=float)
+        kp, kd = self.config.level_gain_1_s * self.config.rate_damping_1_s, self.config.rate_damping_1_s
+        tilt = max(math.cos(x[6]) * math.cos(x[7]), 0.5)
+        Fz = p.mass_kg * p.gravity_m_s2 / tilt
+        Mx = -p.inertia_x_kg_m2 * (kp * x[6] + kd * x[9])
+        My = -p.inertia_y_kg_m2 * (kp * x[7] + kd * x[10])
+        Mz = -p.inertia_z_kg_m2 * kd * x[11]
+        return np.clip(u_from_wrench((Fz, Mx, My, Mz), p), p.u_min, p.u_max)
+
+    def hover_rates_frd(self, x) -> tuple[np.ndarray, float]:
+        """Body rates (FRD) that level the vehicle and the 0-1 thrust that balances gravity; for
+        the ``attitude_rate`` interface."""
+        p = self.params
+        x = np.asarray(x, dtype=float)
+        k = self.config.level_gain_1_s
+        e_dot = np.array([-k * x[6], -k * x[7], 0.0])
+        w = frames.body_rates_from_euler_rates(x[6:9], e_dot)
+        tilt = max(math.cos(x[6]) * math.cos(x[7]), 0.5)
+        thrust = p.mass_kg * p.gravity_m_s2 / tilt / (4.0 * p.thrust_coeff_n * p.u_max)
+        return frames.body_paper_to_frd(w), float(min(max(thrust, 0.0), 1.0))

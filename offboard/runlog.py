@@ -1,0 +1,155 @@
+"""One folder per run: tlog, streamed CSV of every control tick, NPZ, plots and summary.json.
+
+The CSV is written row by row (flushed every second) so an hours-long run keeps memory flat and a
+crash loses at most the last second; NPZ and plots are made from it at the end.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+COLUMNS = (["t_s", "t_mission_s", "phase", "action", "replanned", "solve_ms", "status", "latency_ms",
+            "plan_violation"]
+           + [f"x{i}" for i in range(12)] + [f"xr{i}" for i in range(12)]
+           + [f"u{i}" for i in range(4)] + [f"u_plan{i}" for i in range(4)])
+
+
+class RunLog:
+    def __init__(self, root: str | os.PathLike, name: str):
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+        base = Path(root) / f"{stamp}_{name}"
+        path = base
+        i = 1
+        while path.exists():  # never overwrite an earlier run
+            path = Path(f"{base}_{i}")
+            i += 1
+        try:
+            path.mkdir(parents=True)
+            probe = path / ".write-test"
+            probe.write_bytes(b"x")
+            probe.unlink()
+        except OSError as exc:
+            raise OSError(f"log directory {path}: cannot write: {exc.strerror or exc}") from exc
+        self.dir = path
+        self.tlog_path = path / "flight.tlog"
+        self.csv_path = path / "samples.csv"
+        self._csv_file = open(self.csv_path, "w", newline="")
+        self._csv = csv.writer(self._csv_file)
+        self._csv.writerow(COLUMNS)
+        self._last_flush = time.monotonic()
+        self.rows = 0
+        self.write_errors = 0
+
+    def row(self, values) -> None:
+        try:
+            self._csv.writerow(values)
+            self.rows += 1
+            now = time.monotonic()
+            if now - self._last_flush > 1.0:
+                self._csv_file.flush()
+                self._last_flush = now
+        except OSError:
+            self.write_errors += 1
+
+    def close(self) -> None:
+        if self._csv_file is not None:
+            try:
+                self._csv_file.flush()
+                os.fsync(self._csv_file.fileno())
+            except OSError:
+                self.write_errors += 1
+            self._csv_file.close()
+            self._csv_file = None
+
+    def load(self) -> dict:
+        with open(self.csv_path) as f:
+            r = csv.reader(f)
+            header = next(r)
+            rows = list(r)
+        out = {}
+        for j, name in enumerate(header):
+            col = [row[j] for row in rows]
+            if name in ("phase", "action", "status"):
+                out[name] = np.array(col)
+            else:
+                out[name] = np.array([float(v) if v != "" else np.nan for v in col])
+        return out
+
+    def finish(self, summary: dict, params, plots: bool = True) -> dict:
+        self.close()
+        data = self.load()
+        np.savez_compressed(self.dir / "samples.npz", **data)
+        files = {"tlog": str(self.tlog_path), "csv": str(self.csv_path), "npz": str(self.dir / "samples.npz")}
+        if plots and len(data["t_s"]) > 1:
+            files.update(make_plots(self.dir, data, params))
+        summary = dict(summary, run_dir=str(self.dir), tlog=str(self.tlog_path), files=files)
+        with open(self.dir / "summary.json", "w") as f:
+            json.dump(summary, f, indent=2)
+        return summary
+
+
+def make_plots(folder: Path, d: dict, params) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = d["phase"] == "mission"
+    if not np.any(m):
+        return {}
+    t = d["t_mission_s"][m]
+    x = np.stack([d[f"x{i}"][m] for i in range(12)], 1)
+    xr = np.stack([d[f"xr{i}"][m] for i in range(12)], 1)
+    u = np.stack([d[f"u{i}"][m] for i in range(4)], 1)
+    out = {}
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(xr[:, 0], xr[:, 1], xr[:, 2], "k--", lw=1, label="reference")
+    ax.plot(x[:, 0], x[:, 1], x[:, 2], lw=1.5, label="flown")
+    ax.set_xlabel("x north [m]")
+    ax.set_ylabel("y west [m]")
+    ax.set_zlabel("z up [m]")
+    ax.legend()
+    fig.tight_layout()
+    out["path_3d"] = str(folder / "path_3d.png")
+    fig.savefig(out["path_3d"], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    err = np.linalg.norm(x[:, :3] - xr[:, :3], axis=1)
+    ax.semilogy(t, np.maximum(err, 1e-9))
+    ax.set_xlabel("mission time [s]")
+    ax.set_ylabel("|p - p_ref| [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    out["position_error"] = str(folder / "position_error.png")
+    fig.savefig(out["position_error"], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for j in range(4):
+        ax.plot(t, u[:, j], lw=1, label=f"u{j + 1}")
+    ax.axhline(params.u_min, color="k", ls=":")
+    ax.axhline(params.u_max, color="k", ls=":")
+    ax.set_xlabel("mission time [s]")
+    ax.set_ylabel("u (rotor speed^2, scaled)")
+    ax.legend(ncol=4)
+    fig.tight_layout()
+    out["inputs"] = str(folder / "inputs.png")
+    fig.savefig(out["inputs"], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    rp = (d["replanned"] > 0) & m
+    ax.plot(d["t_mission_s"][rp], d["solve_ms"][rp], ".", ms=2)
+    ax.set_xlabel("mission time [s]")
+    ax.set_ylabel("MPC solve [ms]")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    out["solve_time"] = str(folder / "solve_time.png")
+    fig.savefig(out["solve_time"], dpi=110)
+    plt.close(fig)
+    return out
