@@ -130,7 +130,8 @@ def _cmd_mission_run(args) -> int:
         print(json.dumps(summary))
     else:
         _print_summary(summary)
-    return 0 if summary["result"] == "completed" else 1
+    ok = summary["result"] == "completed" or summary["result"].startswith("stopped by")
+    return 0 if ok else 1
 
 
 class _Progress:

@@ -105,6 +105,10 @@ class FlightAborted(RuntimeError):
     pass
 
 
+class FlightStopped(FlightAborted):
+    """Asked to stop (SIGINT/SIGTERM, abort request): hand over and end cleanly."""
+
+
 @dataclass
 class FlightStats:
     ticks: int = 0
@@ -313,7 +317,7 @@ class Flight:
         t0_clock = None
         while True:
             if self.stop_flag():
-                raise FlightAborted(f"stopped: {self.stop_flag()}")
+                raise FlightStopped(f"stopped by {self.stop_flag()}")
             self._wait_tick()
             if link.tel.custom_mode != px4.OFFBOARD:
                 raise FlightAborted(f"vehicle left OFFBOARD (now {link.tel.mode}); not fighting it")
@@ -424,6 +428,10 @@ class Flight:
                 self.mission_wall_s = time.monotonic() - m0
             self.result = "completed"
             self.event("mission completed")
+        except FlightStopped as exc:
+            aborted = True
+            self.result = str(exc)
+            self.event(self.result, logging.WARNING)
         except FlightAborted as exc:
             aborted = True
             self.result = f"aborted: {exc}"

@@ -1,0 +1,193 @@
+"""The daemon flying the real sim-bridge process over real UDP on 127.0.0.1."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from offboard.control.mpc import ControllerConfig  # noqa: E402
+from offboard.daemon import DaemonConfig, Flight, fly  # noqa: E402
+from offboard.link import px4  # noqa: E402
+from offboard.link.connection import VehicleLink  # noqa: E402
+from offboard.mission import load_mission  # noqa: E402
+from offboard.runlog import RunLog  # noqa: E402
+from offboard.simproc import SimProcess  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = ROOT / "config" / "missions"
+SAFE = {"COM_OBL_RC_ACT": 4}
+
+
+def flight(tmp_path, mission, interface="actuator", rate=10.0, lockstep=True, reference="flatness",
+           sim_params=SAFE, **cfg_over):
+    params_m = load_mission(MISSIONS / mission)
+    from offboard.model.params import VehicleParams
+    params = VehicleParams.load()
+    ctrl = ControllerConfig.load().with_(reference=reference)
+    cfg = DaemonConfig.load().with_(interface=interface, rate_hz=rate, lockstep=lockstep,
+                                    log_dir=str(tmp_path), plots=False, **cfg_over)
+    with SimProcess(lockstep=lockstep, step_s=1.0 / rate, params=sim_params) as sim:
+        s = fly(cfg.with_(connect=sim.connect_url), ctrl, params, params_m.trajectory(), params_m.duration_s,
+                params_m.name)
+    return s
+
+
+def read_tlog(path):
+    m = mavutil.mavlink_connection(str(path), dialect="common")
+    counts = {}
+    while True:
+        msg = m.recv_match()
+        if msg is None:
+            break
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+    return counts
+
+
+@pytest.mark.parametrize("interface", ["actuator", "attitude_rate"])
+def test_full_mission_takeoff_to_landed_and_disarmed(tmp_path, interface):
+    s = flight(tmp_path, "takeoff_hover_land.yaml", interface=interface)
+    assert s["result"] == "completed", s["events"]
+    texts = [e["text"] for e in s["events"]]
+    assert "landed and disarmed" in texts
+    assert s["bound_violations"] == 0 and s["overruns"] == 0
+    assert s["guard"]["pass"] > 150 and s["guard"]["hover"] == 0 and s["guard"]["fallback"] == 0
+    assert s["rmse_pos_m"] < (0.002 if interface == "actuator" else 0.05)
+    # the tlog holds both directions, frame for frame
+    counts = read_tlog(s["tlog"])
+    sp = "SET_ACTUATOR_CONTROL_TARGET" if interface == "actuator" else "SET_ATTITUDE_TARGET"
+    assert counts[sp] == s["tx_by_type"][sp] == s["setpoints_sent"]
+    assert counts["ODOMETRY"] == s["rx_by_type"]["ODOMETRY"]
+    assert Path(s["run_dir"], "summary.json").exists() and Path(s["files"]["npz"]).exists()
+
+
+def test_demo_helix_matches_in_process_closed_loop(tmp_path):
+    """The paper's helix over UDP in lockstep (actuator, flatness) vs in-process: within 1.5x."""
+    from offboard.control.closed_loop import fly_paper_helix
+    s = flight(tmp_path, "helix.yaml")
+    inproc = fly_paper_helix(duration_s=20.0).rmse_pos_m(5.0)
+    assert s["result"] == "completed"
+    assert s["rmse_pos_m"] <= 1.5 * inproc
+    assert s["mission_wall_s"] <= 2.0  # 20 s of flight in <= 1/10 of it
+
+
+def test_offboard_refused_without_setpoints_is_reported(tmp_path):
+    """A flight whose stream never starts is refused OFFBOARD by the vehicle: reported by name."""
+    from offboard.model.params import VehicleParams
+
+    class NoStream(Flight):
+        def _idle_setpoint(self):
+            self._last_state_usec = self.link.tel.x_time_usec
+
+    params = VehicleParams.load()
+    m = load_mission(MISSIONS / "takeoff_hover_land.yaml")
+    cfg = DaemonConfig.load().with_(interface="actuator", lockstep=False, log_dir=str(tmp_path), plots=False)
+    with SimProcess(lockstep=False, params=SAFE) as sim:
+        link = VehicleLink(sim.connect_url)
+        try:
+            f = NoStream(link, params, ControllerConfig.load(), cfg, m.trajectory(), m.duration_s, m.name,
+                         RunLog(tmp_path, "refused"))
+            s = f.run()
+        finally:
+            link.close()
+    assert s["result"] == "aborted: OFFBOARD refused: TEMPORARILY_REJECTED"
+    assert s["setpoints_sent"] == 0
+
+
+def test_vehicle_leaving_offboard_is_detected_and_not_fought(tmp_path):
+    """A ground station switches the vehicle to Hold mid-mission: the daemon reports it and stops
+    sending setpoints (it does not re-take OFFBOARD)."""
+    from offboard.model.params import VehicleParams
+    params = VehicleParams.load()
+    m = load_mission(MISSIONS / "takeoff_hover_land.yaml")
+    cfg = DaemonConfig.load().with_(interface="actuator", lockstep=False, rate_hz=20.0, log_dir=str(tmp_path),
+                                    plots=False)
+    with SimProcess(lockstep=False, params=SAFE) as sim:
+        link = VehicleLink(sim.connect_url)
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sim.vehicle_port}", source_system=255,
+                                         source_component=190, dialect="common")
+
+        def other_pilot(f):
+            # wait until the flight is tracking, then switch to Hold from another system
+            deadline = time.monotonic() + 30
+            while f.stats.ticks < 40 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            main, sub = px4.decode_custom_mode(px4.HOLD)
+            gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 129, main, sub, 0, 0, 0, 0)
+
+        try:
+            f = Flight(link, params, ControllerConfig.load(), cfg, m.trajectory(), m.duration_s, m.name,
+                       RunLog(tmp_path, "left"))
+            th = threading.Thread(target=other_pilot, args=(f,), daemon=True)
+            th.start()
+            s = f.run()
+            sent_at_end = link.tx_by_type.get("SET_ACTUATOR_CONTROL_TARGET", 0)
+            time.sleep(0.3)
+            link.poll(0.0)
+            assert link.tx_by_type.get("SET_ACTUATOR_CONTROL_TARGET", 0) == sent_at_end
+        finally:
+            link.close()
+            gcs.close()
+    assert s["result"].startswith("aborted: vehicle left OFFBOARD (now AUTO.LOITER)")
+    assert any("leaving it there" in e["text"] for e in s["events"])
+
+
+def test_sigterm_mid_flight_lands_and_leaves_a_readable_tlog(tmp_path):
+    env = dict(os.environ)
+    p = subprocess.Popen([sys.executable, "-m", "offboard.cli", "mission", "run",
+                          str(MISSIONS / "takeoff_hover_land.yaml"), "--sim", "--lockstep", "--rate", "10",
+                          "--log-dir", str(tmp_path), "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+    # lockstep is fast: wait for the run folder's CSV to show the mission under way
+    deadline = time.monotonic() + 60
+    csv = None
+    while time.monotonic() < deadline:
+        found = list(Path(tmp_path).glob("*/samples.csv"))
+        if found and found[0].stat().st_size > 20000:
+            csv = found[0]
+            break
+        time.sleep(0.02)
+    assert csv is not None, "flight did not start"
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    s = json.loads(out)
+    assert s["result"] == "stopped by SIGTERM"
+    assert any("DO_SET_MODE AUTO.LAND: ACCEPTED" in e["text"] for e in s["events"])
+    counts = read_tlog(s["tlog"])
+    assert s["interface"] == "attitude_rate"  # config/daemon.yaml's default
+    assert counts["SET_ATTITUDE_TARGET"] == s["setpoints_sent"] > 0
+    assert s["guard"]["pass"] > 0
+
+
+def test_real_time_loop_at_50_hz(tmp_path):
+    """Real-time pacing (vehicle at wall-clock speed), 50 Hz control: on time, tracking."""
+    s = flight(tmp_path, "takeoff_hover_land.yaml", interface="attitude_rate", rate=50.0, lockstep=False)
+    assert s["result"] == "completed", s["events"]
+    assert s["overruns"] == 0
+    assert s["latency_ms_p99"] < 20.0
+    assert s["rmse_pos_m"] < 0.05
+    ticks_expected = s["duration_s"] * 50.0
+    assert abs(s["ticks"] - ticks_expected) <= 3
+
+
+@pytest.mark.parametrize("text,words", [
+    ("name: x\nsegments:\n  - type: teleport\n", ":3"),
+    ("name: x\nsegments:\n  - type: hover\n", "duration_s"),
+])
+def test_mission_validation_errors_reach_the_user(tmp_path, text, words):
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    p = subprocess.run([sys.executable, "-m", "offboard.cli", "mission", "run", str(f), "--sim"],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert p.returncode == 2
+    assert str(f) in p.stderr and words in p.stderr
