@@ -92,11 +92,99 @@ def _print_summary(s: dict) -> None:
             print(f"    {k}: {s['files'][k]}")
 
 
+def _cmd_service(args) -> int:
+    import logging
+
+    from offboard.config import ConfigError
+    from offboard.service import Service
+
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        params, ctrl, cfg = _load_configs(args)
+    except ConfigError as exc:
+        print(f"offboard: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return Service(cfg, ctrl, params, args.socket).run()
+    except RuntimeError as exc:
+        print(f"offboard: {exc}", file=sys.stderr)
+        return 1
+
+
+def _socket(args):
+    from offboard.service import default_socket_path
+    return getattr(args, "socket", None) or default_socket_path()
+
+
+def _cmd_status(args) -> int:
+    from offboard.service import request
+    try:
+        print(json.dumps(request(_socket(args), {"cmd": "status"})))
+    except ConnectionError as exc:
+        print(f"offboard: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_abort(args) -> int:
+    from offboard.service import request
+    try:
+        r = request(_socket(args), {"cmd": "abort"})
+    except ConnectionError as exc:
+        print(f"offboard: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(r))
+    return 0 if r.get("ok") else 1
+
+
+def _submit(args) -> int | None:
+    """Submit to a running daemon and follow it; None when no daemon answers."""
+    import os
+    import time as _t
+
+    from offboard.service import request
+    path = _socket(args)
+    try:
+        request(path, {"cmd": "status"})
+    except ConnectionError:
+        return None
+    r = request(path, {"cmd": "mission", "path": os.path.abspath(args.file)})
+    if not r.get("ok"):
+        print(f"offboard: {r.get('error')}", file=sys.stderr)
+        return 2
+    mid = str(r["id"])
+    if not args.json:
+        print(f"submitted {r['name']!r} ({r['duration_s']:.1f} s) as #{mid} to the daemon on {path}", file=sys.stderr)
+    while True:
+        _t.sleep(0.1)
+        try:
+            st = request(path, {"cmd": "status"})
+        except ConnectionError:
+            print("offboard: the daemon went away", file=sys.stderr)
+            return 1
+        if mid in st["finished"]:
+            break
+        if not args.json and sys.stderr.isatty() and st["state"] == "flying" and str(st["id"]) == mid:
+            sys.stderr.write(f"\r{st['mission']}: t {st['t_mission_s'] or 0:6.1f} s ")
+    summary = st["finished"][mid]
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"\nmission {summary.get('mission')!r}: {summary.get('result')}; run folder {summary.get('run_dir')}")
+    ok = str(summary.get("result", "")).startswith(("completed", "stopped by"))
+    return 0 if ok else 1
+
+
 def _cmd_mission_run(args) -> int:
     from offboard.config import ConfigError
     from offboard.daemon import StopOnSignal, fly
     from offboard.mission import load_mission
     from offboard.simproc import SimProcess
+
+    if not args.sim and not args.connect:
+        submitted = _submit(args)
+        if submitted is not None:
+            return submitted
 
     try:
         params, ctrl, cfg = _load_configs(args)
@@ -220,6 +308,17 @@ def main(argv: list[str] | None = None) -> int:
     mr.add_argument("--connect", help="vehicle URL (default from config/daemon.yaml)")
     mr.add_argument("--sim", action="store_true", help="start the built-in sim-bridge on loopback for this run")
     mr.add_argument("--lockstep", action="store_true", help="the vehicle runs lockstep (sim-bridge --lockstep)")
+    mr.add_argument("--socket", help="daemon control socket (default $XDG_RUNTIME_DIR or /tmp/offboard-UID.sock)")
+    rn = sub.add_parser("run", help="the long-running daemon: stay connected, fly missions submitted over its socket")
+    flight_args(rn)
+    rn.add_argument("--connect", help="vehicle URL (default from config/daemon.yaml)")
+    rn.add_argument("--lockstep", action="store_true", help="the vehicle runs lockstep (sim-bridge --lockstep)")
+    rn.add_argument("--socket", help="control socket path")
+    rn.add_argument("--log-level", default="INFO")
+    for name, hlp in (("status", "ask a running daemon for its status (JSON)"),
+                      ("abort", "abort the running daemon's mission (it lands or holds)")):
+        sp = sub.add_parser(name, help=hlp)
+        sp.add_argument("--socket", help="control socket path")
     d = sub.add_parser("closed-loop", help="the paper's helix in-process (paper model as plant, no MAVLink)")
     d.add_argument("--vehicle", help="vehicle YAML (default config/vehicle.yaml)")
     d.add_argument("--controller", help="controller YAML (default config/controller.yaml)")
@@ -241,6 +340,12 @@ def main(argv: list[str] | None = None) -> int:
         return _cmd_mission_run(args)
     if args.cmd == "closed-loop":
         return _cmd_closed_loop(args)
+    if args.cmd == "run":
+        return _cmd_service(args)
+    if args.cmd == "status":
+        return _cmd_status(args)
+    if args.cmd == "abort":
+        return _cmd_abort(args)
     if args.cmd == "bench":
         return _cmd_bench(args)
     return 2

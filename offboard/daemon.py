@@ -142,6 +142,7 @@ class Flight:
         span = self.duration_s + (ctrl.horizon + 2) * ctrl.sample_time_s
         self.reference = tabulate(trajectory, params, ctrl.reference, span, dt_s=ctrl.sample_time_s / 20.0)
         self.mpc = MPC(params, ctrl, self.reference)
+        self.mpc.warm_up()
         self.guard = Guard(cfg.guard, params)
         self.stats = FlightStats()
         self._last_state_usec = -1
@@ -149,6 +150,10 @@ class Flight:
         self._next_tick = None
         self._offboard_confirmed = False
         self.result = "not started"
+        # the link may outlive this flight (service mode): report this flight's traffic only
+        self._counts0 = dict(link.counts)
+        self._tx0 = dict(link.tx_by_type)
+        self._rx0 = dict(link.rx_by_type)
 
     # ---------------------------------------------------------------- clock
     def _vehicle_time_s(self) -> float:
@@ -195,7 +200,11 @@ class Flight:
             self._next_tick += self.cfg.period_s
 
     def _state(self):
+        """(state, age in s). In lockstep the vehicle's time stands still until we answer, so the
+        newest state is current by construction (age 0); a stalled vehicle shows in _wait_tick."""
         tel = self.link.tel
+        if self.cfg.lockstep and tel.x is not None:
+            return tel.x, 0.0
         age = self.link.clock() - tel.x_received_s
         return tel.x, age
 
@@ -232,17 +241,17 @@ class Flight:
         self.stats.setpoints_sent += 1
         return True
 
-    def _idle_setpoint(self) -> None:
+    def _idle_setpoint(self) -> bool:
         """Before OFFBOARD (and on the ground): a setpoint computed for the current state that asks
-        for nothing: zero thrust, level. Proof of life for the offboard gate."""
+        for nothing: zero thrust, level. Proof of life for the offboard gate. False (nothing sent)
+        when the state is stale."""
         x, age = self._state()
         if x is None or age > self.cfg.guard.stale_state_s:
-            return
+            return False
         self._last_state_usec = self.link.tel.x_time_usec
         if self.cfg.interface == "actuator":
-            self._send_u(np.full(4, self.params.u_min), x)
-        else:
-            self._send_rates((0.0, 0.0, 0.0), 0.0)
+            return self._send_u(np.full(4, self.params.u_min), x)
+        return self._send_rates((0.0, 0.0, 0.0), 0.0)
 
     def _keep_alive(self) -> None:
         """Called while waiting for ACKs: keep the setpoint stream at its rate (new state only)."""
@@ -287,9 +296,14 @@ class Flight:
         link = self.link
         # stream setpoints before asking for OFFBOARD (PX4's offboard gate)
         n_pre = int(math.ceil(self.cfg.prestream_s * self.cfg.rate_hz))
-        for _ in range(n_pre):
+        sent = 0
+        deadline = time.monotonic() + max(5.0, 3 * self.cfg.prestream_s)
+        while sent < n_pre:
+            if time.monotonic() > deadline:
+                raise FlightAborted(f"no fresh telemetry to stream setpoints before OFFBOARD "
+                                    f"({sent}/{n_pre} sent)")
             self._wait_tick()
-            self._idle_setpoint()
+            sent += bool(self._idle_setpoint())
         res = link.set_mode(px4.OFFBOARD, keep_alive=self._keep_alive)
         self.event(f"DO_SET_MODE OFFBOARD: {px4.result_name(res)}")
         if res != mavlink.MAV_RESULT_ACCEPTED:
@@ -314,6 +328,7 @@ class Flight:
         link = self.link
         cfg = self.cfg
         self._t0_vehicle_s = None
+        self._next_tick = None  # the mission's own tick schedule starts now
         t0_clock = None
         while True:
             if self.stop_flag():
@@ -448,7 +463,6 @@ class Flight:
         return self.summary()
 
     def summary(self) -> dict:
-        d = self.runlog.load() if self.runlog._csv_file is None else None
         st = self.stats
         s = {"mission": self.name, "result": self.result, "interface": self.cfg.interface,
              "rate_hz": self.cfg.rate_hz, "lockstep": self.cfg.lockstep, "reference": self.ctrl.reference,
@@ -460,13 +474,16 @@ class Flight:
              "solve_ms_median": _q(st.solve_ms, 50), "solve_ms_p99": _q(st.solve_ms, 99),
              "latency_ms_median": _q(st.latency_ms, 50), "latency_ms_p99": _q(st.latency_ms, 99),
              "guard": dict(self.guard.counts), "guard_faults": dict(self.guard.faults),
-             "link": dict(self.link.counts), "tx_by_type": dict(self.link.tx_by_type),
-             "rx_by_type": dict(self.link.rx_by_type), "events": st.events}
+             "link": _delta(self.link.counts, self._counts0), "tx_by_type": _delta(self.link.tx_by_type, self._tx0),
+             "rx_by_type": _delta(self.link.rx_by_type, self._rx0), "events": st.events}
         if self.link.tlog is not None:
             s["tlog_frames"] = self.link.tlog.frames
             s["tlog_errors"] = self.link.tlog.errors
-        del d
         return s
+
+
+def _delta(now: dict, before: dict) -> dict:
+    return {k: v - before.get(k, 0) for k, v in now.items() if v - before.get(k, 0)}
 
 
 def _q(values, q):

@@ -85,8 +85,9 @@ def test_offboard_refused_without_setpoints_is_reported(tmp_path):
     from offboard.model.params import VehicleParams
 
     class NoStream(Flight):
-        def _idle_setpoint(self):
+        def _idle_setpoint(self):  # claims to stream but sends nothing
             self._last_state_usec = self.link.tel.x_time_usec
+            return True
 
     params = VehicleParams.load()
     m = load_mission(MISSIONS / "takeoff_hover_land.yaml")

@@ -256,6 +256,16 @@ class MPC:
         np.clip(u_raw, s.umin, s.umax, out=self._u_applied)
         return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=res)
 
+    def warm_up(self) -> None:
+        """Compile (or load from cache) every kernel a flight can reach, then forget the plan, so
+        that no tick of a flight ever waits for the JIT: first solve, feedback tick, one-knot and
+        fractional shifts."""
+        x = np.zeros(NX)
+        for t in (0.0, 0.5 * self.T, self.T, 2.3 * self.T):
+            self.step(x, t)
+        self.plan_state(0.5 * self.T)
+        self.reset()
+
     def plan_state(self, dt_s: float) -> np.ndarray:
         """The plan's state dt_s after the last solve (knot integrated under its input)."""
         s = self.solver

@@ -1,0 +1,85 @@
+# sim-bridge: the simulated PX4-like vehicle endpoint (docs/sim-bridge.md).
+# Every key is read strictly: an unknown or misspelt key is an error naming this file and the key.
+# Command-line flags of `sim-bridge` override the values here.
+
+link:
+  bind_host: 127.0.0.1        # loopback only unless told otherwise
+  listen_port: 14580          # like PX4 SITL's offboard/API link: listens on 14580 ...
+  target_host: 127.0.0.1
+  target_port: 14540          # ... and sends to 14540 (MAVSDK / daemon default)
+  system_id: 1
+  component_id: 1
+  gcs:                        # optional second link for a ground station (QGC default port)
+    enabled: false
+    listen_port: 18570
+    target_port: 14550
+
+vehicle:
+  params_file: ""             # "" -> the project's config/vehicle.yaml (the controller's model)
+  overrides: {}               # truth differs from the model: e.g. {mass_kg: 1.1, inertia_z_kg_m2: 0.025}
+
+physics:
+  rate_hz: 250                # fixed internal rate of the truth (>= 250); controllers run at it too
+  seed: 1                     # seeds wind gusts and sensor noise (numpy PCG64)
+  motor_time_constant_s: 0.0  # first-order rotor lag on u; 0 = none
+  wind:
+    steady_ned_m_s: [0.0, 0.0, 0.0]
+    gust_std_m_s: 0.0         # Ornstein-Uhlenbeck gusts per axis; 0 = none
+    gust_time_constant_s: 2.0
+    drag_coeff_n_s_m: 0.0     # linear air drag F = c (v_wind - v); 0 = wind has no effect
+  noise:                      # white noise on reported telemetry (truth is untouched)
+    position_std_m: 0.0
+    velocity_std_m_s: 0.0
+    attitude_std_rad: 0.0
+    rate_std_rad_s: 0.0
+
+home:                         # fixed home for GLOBAL_POSITION_INT / GPS_RAW_INT / HOME_POSITION
+  lat_deg: 47.397742
+  lon_deg: 8.545594
+  alt_amsl_m: 488.0
+
+battery:
+  cells: 4
+  capacity_mah: 5000.0
+  cell_full_v: 4.2
+  cell_empty_v: 3.5
+
+autopilot:
+  params:                     # PX4 parameters served over the PARAM protocol (PX4 defaults)
+    COM_OF_LOSS_T: 1.0        # s without setpoint in OFFBOARD = offboard lost
+    COM_OBL_RC_ACT: 0         # 0 Position 1 Altitude 2 Stabilized 3 Return 4 Land 5 Hold 6 Terminate 7 Disarm
+    MIS_TAKEOFF_ALT: 2.5      # m above home for MAV_CMD_NAV_TAKEOFF without altitude
+    COM_DISARM_LAND: 2.0      # s on the ground after landing -> disarm (<= 0 disables)
+    COM_DISARM_PRFLT: 10.0    # s armed without taking off -> disarm (<= 0 disables)
+    MPC_LAND_SPEED: 0.7       # m/s descent in AUTO.LAND
+    MPC_TKO_SPEED: 1.5        # m/s climb in AUTO.TAKEOFF
+  gains:                      # cascaded position -> attitude -> body-rate controller
+    position_p: 1.0           # 1/s
+    velocity_p: 3.0           # 1/s
+    velocity_i: 0.5           # 1/s^2
+    attitude_p: 6.0           # 1/s
+    rate_p: 20.0              # 1/s (rate error -> angular acceleration)
+    max_velocity_xy_m_s: 5.0
+    max_velocity_z_m_s: 2.0
+    max_tilt_deg: 35.0
+
+streams:                      # Hz; 0 = off. SET_MESSAGE_INTERVAL changes them at run time.
+  HEARTBEAT: 1.0
+  SYS_STATUS: 1.0
+  EXTENDED_SYS_STATE: 1.0
+  ATTITUDE: 20.0
+  ATTITUDE_QUATERNION: 50.0
+  LOCAL_POSITION_NED: 50.0
+  ODOMETRY: 50.0
+  GLOBAL_POSITION_INT: 10.0
+  GPS_RAW_INT: 5.0
+  HOME_POSITION: 0.5
+  BATTERY_STATUS: 1.0
+  ALTITUDE: 10.0
+
+lockstep:                     # see docs/sim-bridge.md "Lockstep protocol"
+  enabled: false              # false = paced to the wall clock (default)
+  step_s: 0.02                # simulated time advanced per accepted setpoint (the controller period)
+  idle_after_s: 1.0           # wall s without setpoint/advance (after the first one) -> advance in
+                              # real time until the next; 0 = time stays frozen when idle
+  idle_heartbeat_s: 1.0       # wall period of HEARTBEAT re-sent while time is frozen

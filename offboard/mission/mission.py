@@ -1,0 +1,548 @@
+"""Mission files: parse, build a C^3 reference trajectory (snap finite), validate before flight.
+
+Coordinates in a file are local, relative to the NED origin (home): ``north_m``, ``east_m`` and
+``up_m`` (altitude, positive up). Internally everything is the paper frame (x north, y west, z up,
+``frames``): p_paper = (north, -east, up); ``Mission`` reports positions in NED (north, east, down).
+Every error is a ``MissionError`` (a ``ConfigError``) reading ``file:line: key: message``.
+See docs/missions.md for the schema and the guarantees.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from offboard.control.reference import Trajectory, flatness_reference
+from offboard.model.frames import world_paper_to_ned
+from offboard.model.params import VehicleParams
+from offboard.mission.pieces import (CircleCurve, Hermite9, Hold, LemniscateCurve, Line, MinSnapSpline,
+                                     R1_PEAK, PaperHelix, PhaseCurve, PhaseRamp, Piece)
+from offboard.mission.yaml_lines import LineSection, MissionError, load_with_lines
+
+SEGMENT_TYPES = ("takeoff", "hover", "helix", "circle", "lemniscate", "waypoints", "land")
+LIMIT_MARGIN = 0.97        # time-scaled pieces aim at 97% of a limit (sampling never overshoots it)
+CHECK_DT_S = 0.01          # validation sampling step
+MIN_WAYPOINT_GAP_M = 0.05  # consecutive points closer than this are an error
+_FENCE_KEYS = {"takeoff": "up_m", "land": "up_m", "circle": "radius_m", "helix": "radius_m",
+               "lemniscate": "length_m", "waypoints": "points"}  # blamed when a segment leaves the fence
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Kinematic limits the reference must respect (all magnitudes, >= 0)."""
+    max_speed_m_s: float = 3.0
+    max_accel_m_s2: float = 3.0
+    max_climb_m_s: float = 2.0
+    max_descent_m_s: float = 1.0
+    max_tilt_deg: float = 35.0
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """Box in local NED-origin coordinates; ``None`` = unbounded on that side. Ground: up_min_m = 0."""
+    north_min_m: float | None = None
+    north_max_m: float | None = None
+    east_min_m: float | None = None
+    east_max_m: float | None = None
+    up_min_m: float | None = 0.0
+    up_max_m: float | None = None
+
+    def first_outside(self, position_ned_m: np.ndarray, tol_m: float = 1e-6) -> int | None:
+        """Index of the first row (north, east, down) outside the box, or None."""
+        p = np.atleast_2d(np.asarray(position_ned_m, dtype=float))
+        n, e, up = p[:, 0], p[:, 1], -p[:, 2]
+        bad = np.zeros(len(p), dtype=bool)
+        for value, lo, hi in ((n, self.north_min_m, self.north_max_m), (e, self.east_min_m, self.east_max_m),
+                              (up, self.up_min_m, self.up_max_m)):
+            if lo is not None:
+                bad |= value < lo - tol_m
+            if hi is not None:
+                bad |= value > hi + tol_m
+        idx = np.flatnonzero(bad)
+        return int(idx[0]) if len(idx) else None
+
+
+@dataclass(frozen=True)
+class MissionSegment:
+    """One flown piece. ``type`` is a file segment type or ``brake`` (inserted after a paper helix)."""
+    index: int              # position in Mission.segments
+    file_index: int         # index in the file's segments list
+    type: str
+    name: str
+    line: int               # line of the segment in the file
+    t_start_s: float
+    t_end_s: float
+    start_ned_m: np.ndarray
+    end_ned_m: np.ndarray
+    smooth_entry: bool      # False only for a `start: paper` helix (Eq. (26) entered with a jump)
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_end_s - self.t_start_s
+
+
+class MissionTrajectory(Trajectory):
+    """Piecewise reference over [0, duration_s]; before 0 the start point at rest; after the end the
+    final point at rest, or (a mission ending in motion: the paper's helix) the last piece extended."""
+
+    def __init__(self, pieces: list[Piece], t_starts_s: np.ndarray, ends_at_rest: bool):
+        self.pieces = list(pieces)
+        self.t_starts_s = np.asarray(t_starts_s, dtype=float)
+        self.duration_s = float(self.t_starts_s[-1] + self.pieces[-1].duration_s)
+        self.ends_at_rest = ends_at_rest
+        self._p_start = self.pieces[0].state_at(0.0)[0]
+        self._p_end = self.pieces[-1].state_at(self.pieces[-1].duration_s)[0]
+
+    def derivs(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        out = [np.zeros((len(t), 3)) for _ in range(5)]
+        last = len(self.pieces) - 1
+        for i, piece in enumerate(self.pieces):
+            t0 = self.t_starts_s[i]
+            if i < last:
+                m = (t >= t0) & (t < self.t_starts_s[i + 1])
+            elif self.ends_at_rest:
+                m = (t >= t0) & (t < self.duration_s)
+            else:
+                m = t >= t0
+            if i == 0:
+                m &= t >= 0.0
+            if np.any(m):
+                for o, d in zip(out, piece.derivs(t[m] - t0)):
+                    o[m] = d
+        before = t < 0.0
+        out[0][before] = self._p_start
+        if self.ends_at_rest:
+            out[0][t >= self.duration_s] = self._p_end
+        return tuple(out)
+
+
+@dataclass
+class Mission:
+    name: str
+    path: str
+    description: str
+    start_ned_m: np.ndarray
+    limits: Limits
+    geofence: Geofence
+    segments: list[MissionSegment]
+    ends_at_rest: bool
+    _trajectory: MissionTrajectory = field(repr=False)
+
+    @property
+    def duration_s(self) -> float:
+        return self._trajectory.duration_s
+
+    def trajectory(self) -> MissionTrajectory:
+        return self._trajectory
+
+    def segment_at(self, t_s: float) -> tuple[int, str]:
+        """(index, name) of the segment flown at mission time t_s (clamped to the first / last)."""
+        starts = [s.t_start_s for s in self.segments]
+        i = int(np.clip(np.searchsorted(starts, float(t_s), side="right") - 1, 0, len(self.segments) - 1))
+        return i, self.segments[i].name
+
+
+# ----------------------------------------------------------------------------------------------
+# parsing helpers
+
+def _paper_from_neu(north_m: float, east_m: float, up_m: float) -> np.ndarray:
+    return np.array([north_m, -east_m, up_m])
+
+
+def _ned(p_paper: np.ndarray) -> np.ndarray:
+    return world_paper_to_ned(p_paper)
+
+
+def _position(sec: LineSection) -> np.ndarray:
+    p = _paper_from_neu(sec.float("north_m"), sec.float("east_m"), sec.float("up_m"))
+    sec.finish()
+    return p
+
+
+def _opt_float(sec: LineSection, key: str, **kw) -> float | None:
+    return sec.float(key, **kw) if sec.has(key) else _mark_used(sec, key)
+
+
+def _mark_used(sec: LineSection, key: str) -> None:
+    sec._used.add(key)  # noqa: SLF001 - optional key absent: nothing to consume
+    return None
+
+
+def _limits(sec: LineSection, params: VehicleParams) -> Limits:
+    d = Limits()
+    lim = Limits(
+        max_speed_m_s=sec.float("max_speed_m_s", d.max_speed_m_s, lo=0.0, lo_open=True),
+        max_accel_m_s2=sec.float("max_accel_m_s2", d.max_accel_m_s2, lo=0.0, lo_open=True),
+        max_climb_m_s=sec.float("max_climb_m_s", d.max_climb_m_s, lo=0.0, lo_open=True),
+        max_descent_m_s=sec.float("max_descent_m_s", d.max_descent_m_s, lo=0.0, lo_open=True),
+        max_tilt_deg=sec.float("max_tilt_deg", d.max_tilt_deg, lo=0.0, lo_open=True, hi=80.0),
+    )
+    sec.finish()
+    up_accel = 4.0 * params.thrust_coeff_n * params.u_max / params.mass_kg - params.gravity_m_s2
+    if lim.max_accel_m_s2 > up_accel:
+        raise sec.error("max_accel_m_s2", f"{lim.max_accel_m_s2} m/s^2 exceeds what u_max = {params.u_max} "
+                        f"allows upward ({up_accel:.2f} m/s^2)")
+    return lim
+
+
+def _geofence(sec: LineSection) -> Geofence:
+    g = Geofence(north_min_m=_opt_float(sec, "north_min_m"), north_max_m=_opt_float(sec, "north_max_m"),
+                 east_min_m=_opt_float(sec, "east_min_m"), east_max_m=_opt_float(sec, "east_max_m"),
+                 up_min_m=sec.float("up_min_m", 0.0), up_max_m=_opt_float(sec, "up_max_m"))
+    sec.finish()
+    for lo, hi in (("north_min_m", "north_max_m"), ("east_min_m", "east_max_m"), ("up_min_m", "up_max_m")):
+        a, b = getattr(g, lo), getattr(g, hi)
+        if a is not None and b is not None and not a < b:
+            raise sec.error(hi, f"must be above {lo} ({b} <= {a})")
+    return g
+
+
+def _bearing_unit(bearing_deg: float) -> np.ndarray:
+    """Horizontal unit vector (paper frame) of a bearing, degrees clockwise from north."""
+    b = math.radians(bearing_deg)
+    return np.array([math.cos(b), -math.sin(b), 0.0])
+
+
+# ----------------------------------------------------------------------------------------------
+# the builder
+
+@dataclass
+class _Built:
+    piece: Piece
+    type: str
+    name: str
+    file_index: int
+    line: int
+    smooth_entry: bool = True
+    check_key: str = ""   # the field blamed when the piece breaks a limit
+    check_line: int = 0   # its line (the segment's when the key is absent)
+    fence_key: str = ""   # the field blamed when the piece leaves the geofence
+    fence_line: int = 0
+
+
+class _Builder:
+    def __init__(self, path: str, params: VehicleParams, limits: Limits, fence: Geofence, start: np.ndarray):
+        self.path, self.params, self.limits, self.fence = path, params, limits, fence
+        self.start = start
+        self.p = start.copy()           # end point of the pieces built so far (paper frame)
+        self.moving: tuple | None = None  # end state when the last piece ends in motion
+        self.built: list[_Built] = []
+
+    # one segment ------------------------------------------------------------------------------
+    def segment(self, seg: LineSection, i: int) -> None:
+        kind = seg.str("type", choices=SEGMENT_TYPES)
+        name = seg.str("name", f"{i}:{kind}")
+        paper = kind == "helix" and seg.has("start") and seg.data.get("start") == "paper"
+        if self.moving is not None and not paper:
+            self._brake(seg, i, name)
+        getattr(self, f"_{kind}")(seg, i, name)
+        seg.finish()
+
+    def _add(self, piece: Piece, seg: LineSection, i: int, kind: str, name: str, check_key: str,
+             smooth_entry: bool = True) -> None:
+        fence_key = _FENCE_KEYS.get(kind, check_key)
+        self.built.append(_Built(piece, kind, name, i, seg.line, smooth_entry, seg.key_path(check_key),
+                                 seg.line_of(check_key), seg.key_path(fence_key), seg.line_of(fence_key)))
+        end = piece.state_at(piece.duration_s)
+        self.p = end[0]
+        moving = any(np.linalg.norm(d) > 1e-9 for d in end[1:])
+        self.moving = end if moving else None
+
+    def _speed_limit(self, seg: LineSection, key: str, cap: float, cap_name: str) -> float:
+        if not seg.has(key):
+            _mark_used(seg, key)
+            return cap
+        v = seg.float(key, lo=0.0, lo_open=True)
+        if v > cap:
+            raise seg.error(key, f"{v} exceeds limits.{cap_name} ({cap})")
+        return v
+
+    def _takeoff(self, seg, i, name):
+        up = seg.float("up_m")
+        climb = self._speed_limit(seg, "max_climb_m_s", self.limits.max_climb_m_s, "max_climb_m_s")
+        if up <= self.p[2] + 1e-6:
+            raise seg.error("up_m", f"must be above the altitude at the segment start ({self.p[2]:.3f} m)")
+        p1 = np.array([self.p[0], self.p[1], up])
+        speed = LIMIT_MARGIN * min(climb, self.limits.max_speed_m_s)
+        T = Line.min_duration_s(up - self.p[2], speed, LIMIT_MARGIN * self.limits.max_accel_m_s2)
+        self._add(Line(self.p.copy(), p1, T), seg, i, "takeoff", name, "max_climb_m_s")
+
+    def _land(self, seg, i, name):
+        up = seg.float("up_m", float(self.start[2]))
+        descent = self._speed_limit(seg, "max_descent_m_s", self.limits.max_descent_m_s, "max_descent_m_s")
+        if up >= self.p[2] - 1e-6:
+            raise seg.error("up_m", f"must be below the altitude at the segment start ({self.p[2]:.3f} m)")
+        p1 = np.array([self.p[0], self.p[1], up])
+        speed = LIMIT_MARGIN * min(descent, self.limits.max_speed_m_s)
+        T = Line.min_duration_s(self.p[2] - up, speed, LIMIT_MARGIN * self.limits.max_accel_m_s2)
+        self._add(Line(self.p.copy(), p1, T), seg, i, "land", name, "max_descent_m_s")
+
+    def _hover(self, seg, i, name):
+        T = seg.float("duration_s", lo=0.0, lo_open=True)
+        self._add(Hold(self.p.copy(), T), seg, i, "hover", name, "duration_s")
+
+    def _rate(self, seg, radius_m: float) -> tuple[float, str]:
+        has_rate, has_speed = seg.has("rate_rad_s"), seg.has("speed_m_s")
+        if has_rate == has_speed:
+            raise seg.error("rate_rad_s", "give exactly one of rate_rad_s, speed_m_s (horizontal speed)")
+        if has_rate:
+            return seg.float("rate_rad_s", lo=0.0, lo_open=True), "rate_rad_s"
+        return seg.float("speed_m_s", lo=0.0, lo_open=True) / radius_m, "speed_m_s"
+
+    def _extent(self, seg) -> tuple[str, float]:
+        has_turns, has_dur = seg.has("turns"), seg.has("duration_s")
+        if has_turns == has_dur:
+            raise seg.error("turns", "give exactly one of turns, duration_s")
+        if has_turns:
+            return "turns", seg.float("turns", lo=0.0, lo_open=True)
+        return "duration_s", seg.float("duration_s", lo=0.0, lo_open=True)
+
+    def _phase_piece(self, seg, curve, w: float, extent: tuple[str, float], peak_speed_m_s: float) -> PhaseRamp:
+        # default ramp: tangential acceleration during the ramp at most half the limit, >= 1 s
+        default_ramp = max(1.0, peak_speed_m_s * R1_PEAK / (0.5 * self.limits.max_accel_m_s2))
+        ramp = seg.float("ramp_s", default_ramp, lo=0.0, lo_open=True)
+        key, value = extent
+        if key == "turns":
+            T = 2.0 * math.pi * value / w + ramp
+            if 2.0 * math.pi * value / w < ramp:
+                raise seg.error("turns", f"{value} turns take {2 * math.pi * value / w:.2f} s at this rate, "
+                                f"less than ramp_s = {ramp:.2f} s: fly more turns or set a shorter ramp_s")
+        else:
+            T = value
+            if T < 2.0 * ramp:
+                raise seg.error("duration_s", f"{T} s is shorter than the two rate ramps "
+                                f"(2 x ramp_s = {2 * ramp:.2f} s)")
+        return PhaseCurve(curve, PhaseRamp(w, ramp, T))
+
+    def _circle(self, seg, i, name, kind="circle"):
+        R = seg.float("radius_m", lo=0.0, lo_open=True)
+        w, rate_key = self._rate(seg, R)
+        climb = seg.float("climb_m_s") if kind == "helix" else 0.0
+        sigma = 1.0 if seg.str("direction", "cw", choices=("cw", "ccw")) == "ccw" else -1.0
+        if kind == "helix" and seg.str("start", "smooth", choices=("smooth", "paper")) == "paper":
+            for k in ("ramp_s", "center_bearing_deg"):
+                if seg.has(k):
+                    raise seg.error(k, "not used with start: paper (Eq. (26) as printed: center R north of "
+                                    "the start point, no ramp)")
+            key, value = self._extent(seg)
+            T = value if key == "duration_s" else 2.0 * math.pi * value / w
+            piece = PaperHelix(self.p.copy(), R, w, climb, -sigma, T)
+            self._add(piece, seg, i, kind, name, rate_key, smooth_entry=False)
+            return
+        u_center = _bearing_unit(seg.float("center_bearing_deg", 0.0))
+        center = self.p + R * u_center
+        curve = CircleCurve(center, R, -u_center[:2], sigma, climb / w)
+        piece = self._phase_piece(seg, curve, w, self._extent(seg), math.hypot(R * w, climb))
+        self._add(piece, seg, i, kind, name, rate_key)
+
+    def _helix(self, seg, i, name):
+        self._circle(seg, i, name, kind="helix")
+
+    def _lemniscate(self, seg, i, name):
+        L = seg.float("length_m", lo=0.0, lo_open=True)
+        W = seg.float("width_m", lo=0.0)
+        w = seg.float("rate_rad_s", lo=0.0, lo_open=True)
+        e_axis = _bearing_unit(seg.float("axis_bearing_deg", 0.0))
+        e_left = np.array([-e_axis[1], e_axis[0], 0.0])  # +90 deg about up (paper frame)
+        curve = LemniscateCurve(self.p.copy(), L, W, e_axis, e_left)
+        peak = w * math.hypot(0.5 * L, W)  # |c'| is largest at the crossing point
+        piece = self._phase_piece(seg, curve, w, self._extent(seg), peak)
+        self._add(piece, seg, i, "lemniscate", name, "rate_rad_s")
+
+    def _waypoints(self, seg, i, name):
+        items = seg.list("points")
+        if len(items) == 0:
+            raise seg.error("points", "needs at least one point")
+        pts = [self.p.copy()]
+        for k in range(len(items)):
+            ps = seg.item_section(items, k, "points")
+            p = _position(ps)
+            bad = self.fence.first_outside(_ned(p))
+            if bad is not None:
+                raise ps.error("north_m", f"waypoint (north {p[0]:g}, east {-p[1]:g}, up {p[2]:g}) m is "
+                               f"outside the geofence {_fence_text(self.fence)}")
+            gap = float(np.linalg.norm(p - pts[-1]))
+            if gap < MIN_WAYPOINT_GAP_M:
+                raise ps.error("north_m", f"waypoint is {gap:.3f} m from the previous point "
+                               f"(at least {MIN_WAYPOINT_GAP_M} m apart)")
+            pts.append(p)
+        vmax = self._speed_limit(seg, "max_speed_m_s", self.limits.max_speed_m_s, "max_speed_m_s")
+        amax = self._speed_limit(seg, "max_accel_m_s2", self.limits.max_accel_m_s2, "max_accel_m_s2")
+        P = np.array(pts)
+        spline = MinSnapSpline(P, MinSnapSpline.initial_times_s(P, vmax, amax))
+        _time_scale(spline, vmax, amax, self.limits.max_climb_m_s, self.limits.max_descent_m_s)
+        self._add(spline, seg, i, "waypoints", name, "max_speed_m_s")
+
+    def _brake(self, seg, i, name):
+        """From the moving end of a paper helix to rest, matching (p, v, a, j, s)."""
+        prev = self.built[-1]
+        start = self.moving
+        v0 = np.asarray(start[1])
+        T = max(1.0, 2.0 * float(np.linalg.norm(v0)) / self.limits.max_accel_m_s2)
+        for _ in range(60):
+            end = (start[0] + 0.5 * T * v0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+            piece = Hermite9(start, end, T)
+            if _peaks_within(piece, self.limits, max(float(np.linalg.norm(v0)), 0.0)):
+                break
+            T *= 1.15
+        else:
+            raise MissionError(self.path, prev.line, f"segments[{prev.file_index}]",
+                               "cannot brake to rest within limits after this helix")
+        self.built.append(_Built(piece, "brake", f"brake after {prev.name}", prev.file_index, prev.line,
+                                 True, f"segments[{prev.file_index}]", prev.line,
+                                 f"segments[{prev.file_index}]", prev.line))
+        self.p = end[0]
+        self.moving = None
+
+
+def _fence_text(f: Geofence) -> str:
+    parts = []
+    for ax in ("north", "east", "up"):
+        lo, hi = getattr(f, f"{ax}_min_m"), getattr(f, f"{ax}_max_m")
+        parts.append(f"{ax} [{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]")
+    return "(" + ", ".join(parts) + " m)"
+
+
+def _kinematic_peaks(piece: Piece, n: int | None = None) -> tuple[float, float, float, float]:
+    """Sampled (speed, |accel|, climb rate, descent rate) peaks of a piece."""
+    n = n or max(257, int(math.ceil(piece.duration_s / CHECK_DT_S)) + 1)
+    _, v, a, _, _ = piece.derivs(np.linspace(0.0, piece.duration_s, n))
+    return (float(np.max(np.linalg.norm(v, axis=1))), float(np.max(np.linalg.norm(a, axis=1))),
+            float(max(0.0, np.max(v[:, 2]))), float(max(0.0, -np.min(v[:, 2]))))
+
+
+def _peaks_within(piece: Piece, lim: Limits, speed_allow: float) -> bool:
+    v, a, up, down = _kinematic_peaks(piece)
+    return (v <= max(lim.max_speed_m_s, speed_allow) and a <= lim.max_accel_m_s2
+            and up <= max(lim.max_climb_m_s, speed_allow) and down <= max(lim.max_descent_m_s, speed_allow))
+
+
+def _time_scale(spline: MinSnapSpline, vmax: float, amax: float, climb: float, descent: float) -> None:
+    """Scale all piece times so that the most binding limit is met at LIMIT_MARGIN of itself."""
+    knots = spline.knots_s()
+    tau = np.concatenate([k0 + np.linspace(0.0, 1.0, 401) * T for k0, T in zip(knots[:-1], spline.times_s)])
+    _, v, a, _, _ = spline.derivs(tau)
+    ratios = [np.max(np.linalg.norm(v, axis=1)) / (LIMIT_MARGIN * vmax),
+              math.sqrt(np.max(np.linalg.norm(a, axis=1)) / (LIMIT_MARGIN * amax)),
+              max(0.0, np.max(v[:, 2])) / (LIMIT_MARGIN * climb),
+              max(0.0, -np.min(v[:, 2])) / (LIMIT_MARGIN * descent)]
+    spline.scale *= max(ratios)
+
+
+# ----------------------------------------------------------------------------------------------
+# validation of the built trajectory
+
+def _validate(path: str, built: list[_Built], traj: MissionTrajectory, lim: Limits, fence: Geofence,
+              params: VehicleParams) -> None:
+    tol = 1e-6
+    for b, t0 in zip(built, traj.t_starts_s):
+        piece = b.piece
+        n = max(65, int(math.ceil(piece.duration_s / CHECK_DT_S)) + 1)
+        tau = np.linspace(0.0, piece.duration_s, n)
+        p, v, a, _, _ = piece.derivs(tau)
+        speed = np.linalg.norm(v, axis=1)
+        accel = np.linalg.norm(a, axis=1)
+        checks = (
+            (speed, lim.max_speed_m_s, "speed", "m/s", "limits.max_speed_m_s"),
+            (accel, lim.max_accel_m_s2, "acceleration", "m/s^2", "limits.max_accel_m_s2"),
+            (v[:, 2], lim.max_climb_m_s, "climb rate", "m/s", "limits.max_climb_m_s"),
+            (-v[:, 2], lim.max_descent_m_s, "descent rate", "m/s", "limits.max_descent_m_s"),
+        )
+        for values, cap, what, unit, cap_name in checks:
+            k = int(np.argmax(values))
+            if values[k] > cap * (1.0 + tol) + tol:
+                raise MissionError(path, b.check_line, b.check_key,
+                                   f"infeasible {what}: {values[k]:.3f} {unit} at t = {t0 + tau[k]:.2f} s "
+                                   f"exceeds {cap_name} = {cap:g} {unit}")
+        bad = fence.first_outside(_ned(p))
+        if bad is not None:
+            q = p[bad]
+            raise MissionError(path, b.fence_line, b.fence_key,
+                               f"leaves the geofence {_fence_text(fence)} at t = {t0 + tau[bad]:.2f} s "
+                               f"(north {q[0]:.2f}, east {-q[1]:.2f}, up {q[2]:.2f} m)")
+    # attitude and rotor inputs of the flatness reference, over the whole mission
+    n = max(2, int(math.ceil(traj.duration_s / CHECK_DT_S)) + 1)
+    t = np.linspace(0.0, traj.duration_s, n)
+    _, _, a, _, _ = traj.derivs(t)
+    g = params.gravity_m_s2
+    thrust = a + np.array([0.0, 0.0, g])
+    tilt_deg = np.degrees(np.arctan2(np.linalg.norm(thrust[:, :2], axis=1), thrust[:, 2]))
+
+    def blame(k: int, message: str) -> MissionError:
+        seg = int(np.clip(np.searchsorted(traj.t_starts_s, t[k], side="right") - 1, 0, len(built) - 1))
+        return MissionError(path, built[seg].check_line, built[seg].check_key, message)
+
+    k = int(np.argmax(tilt_deg))
+    if tilt_deg[k] > lim.max_tilt_deg + 1e-9:
+        raise blame(k, f"needs a tilt of {tilt_deg[k]:.1f} deg at t = {t[k]:.2f} s, beyond "
+                       f"limits.max_tilt_deg = {lim.max_tilt_deg:g}")
+    try:
+        _, ud = flatness_reference(traj, t, params)
+    except ValueError as exc:
+        raise blame(int(np.argmin(thrust[:, 2])), f"no flatness reference: {exc}") from exc
+    hi = np.max(ud, axis=1)
+    lo = np.min(ud, axis=1)
+    k = int(np.argmax(hi))
+    if hi[k] > params.u_max:
+        raise blame(k, f"needs rotor input u = {hi[k]:.2f} > u_max = {params.u_max:g} at t = {t[k]:.2f} s "
+                       "(climb, turn or tilt too aggressive for the vehicle)")
+    k = int(np.argmin(lo))
+    if lo[k] < params.u_min:
+        raise blame(k, f"needs rotor input u = {lo[k]:.2f} < u_min = {params.u_min:g} at t = {t[k]:.2f} s "
+                       "(descent or turn too aggressive for the vehicle)")
+
+
+# ----------------------------------------------------------------------------------------------
+
+def load_mission(path: str | Path, params: VehicleParams | None = None,
+                 geofence_override: Geofence | None = None) -> Mission:
+    """Read, build and validate a mission file; raise ``MissionError`` (``file:line: key: message``)."""
+    path = str(path)
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise MissionError(path, 0, "(file)", f"cannot read: {exc.strerror}") from exc
+    return mission_from_text(text, path, params, geofence_override)
+
+
+def mission_from_text(text: str, path: str, params: VehicleParams | None = None,
+                      geofence_override: Geofence | None = None) -> Mission:
+    """As ``load_mission``, from text; ``path`` names the source in errors."""
+    params = params or VehicleParams.load()
+    top = LineSection(load_with_lines(text, path), path)
+    name = top.str("name")
+    description = top.str("description", "")
+    start = _position(top.section("start")) if top.has("start") else np.zeros(3)
+    if not top.has("start"):
+        _mark_used(top, "start")
+    limits = _limits(top.section("limits"), params)
+    fence = _geofence(top.section("geofence"))
+    if geofence_override is not None:
+        fence = geofence_override
+    items = top.list("segments")
+    top.finish()
+    if fence.first_outside(_ned(start)) is not None:
+        raise top.error("start", f"start point is outside the geofence {_fence_text(fence)}")
+    if len(items) == 0:
+        raise top.error("segments", "needs at least one segment")
+    builder = _Builder(path, params, limits, fence, start)
+    for i in range(len(items)):
+        builder.segment(top.item_section(items, i, "segments"), i)
+    built = builder.built
+    starts = np.concatenate([[0.0], np.cumsum([b.piece.duration_s for b in built])])
+    traj = MissionTrajectory([b.piece for b in built], starts[:-1], ends_at_rest=builder.moving is None)
+    _validate(path, built, traj, limits, fence, params)
+    segments = []
+    for k, b in enumerate(built):
+        p0 = b.piece.state_at(0.0)[0]
+        p1 = b.piece.state_at(b.piece.duration_s)[0]
+        segments.append(MissionSegment(k, b.file_index, b.type, b.name, b.line, float(starts[k]),
+                                       float(starts[k + 1]), _ned(p0), _ned(p1), b.smooth_entry))
+    return Mission(name, path, description, _ned(start), limits, fence, segments, traj.ends_at_rest, traj)
+
+
+__all__ = ["Mission", "MissionSegment", "MissionTrajectory", "Geofence", "Limits", "MissionError",
+           "load_mission", "mission_from_text", "SEGMENT_TYPES"]

@@ -1,0 +1,207 @@
+"""Service mode: the daemon stays connected between missions and takes work over a local socket.
+
+`offboard run` keeps one link to the vehicle (heartbeat flowing, telemetry watched) and serves a
+Unix-domain control socket (mode 0600) with one JSON object per line:
+  {"cmd": "status"}                      -> {"ok": true, "state": "idle"|"flying", "vehicle": {...}, ...}
+  {"cmd": "mission", "path": FILE}       -> {"ok": true, "queued": FILE} or {"ok": false, "error": "file:line: ..."}
+  {"cmd": "abort"}                       -> {"ok": true}   (the flight lands or holds, as configured)
+The socket thread only validates and queues; the main thread owns the link and flies.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import socket
+import stat
+import threading
+import time
+from pathlib import Path
+
+from offboard.config import ConfigError
+from offboard.daemon import DaemonConfig, Flight, StopOnSignal, tracking_figures
+from offboard.link.connection import VehicleLink
+from offboard.link.tlog import TlogWriter
+from offboard.runlog import RunLog
+
+log = logging.getLogger("offboard.service")
+
+
+def default_socket_path() -> str:
+    base = os.environ.get("XDG_RUNTIME_DIR") or "/tmp"
+    return os.path.join(base, f"offboard-{os.getuid()}.sock")
+
+
+class Service:
+    def __init__(self, cfg: DaemonConfig, ctrl, params, socket_path: str | None = None):
+        self.cfg = cfg
+        self.ctrl = ctrl
+        self.params = params
+        self.socket_path = socket_path or default_socket_path()
+        self.missions: queue.Queue = queue.Queue()
+        self.abort = threading.Event()
+        self.status = {"state": "starting", "mission": None, "id": None, "t_mission_s": None,
+                       "completed": 0, "finished": {}}
+        self._next_id = 1
+        self._id_lock = threading.Lock()
+        self._stop = threading.Event()
+        self.link: VehicleLink | None = None
+
+    # ---------------------------------------------------------------- control socket
+    def _open_socket(self) -> socket.socket:
+        p = Path(self.socket_path)
+        if p.exists():
+            probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                probe.connect(str(p))
+                probe.close()
+                raise RuntimeError(f"another daemon already serves {p}")
+            except (ConnectionRefusedError, FileNotFoundError):
+                p.unlink()  # stale socket of a dead daemon
+            finally:
+                probe.close()
+        srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        old = os.umask(0o177)
+        try:
+            srv.bind(str(p))
+        finally:
+            os.umask(old)
+        os.chmod(p, stat.S_IRUSR | stat.S_IWUSR)
+        srv.listen(4)
+        srv.settimeout(0.2)
+        return srv
+
+    def _serve_socket(self, srv: socket.socket) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = srv.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            with conn:
+                conn.settimeout(2.0)
+                try:
+                    line = conn.makefile("r").readline()
+                    reply = self._handle(json.loads(line) if line.strip() else {})
+                except (ValueError, OSError) as exc:
+                    reply = {"ok": False, "error": f"bad request: {exc}"}
+                try:
+                    conn.sendall((json.dumps(reply) + "\n").encode())
+                except OSError:
+                    pass
+
+    def _handle(self, req: dict) -> dict:
+        cmd = req.get("cmd")
+        if cmd == "status":
+            tel = self.link.tel if self.link is not None else None
+            veh = None
+            if tel is not None:
+                veh = {"mode": tel.mode, "armed": tel.armed, "landed_state": tel.landed_state,
+                       "heartbeat_age_s": round(time.monotonic() - tel.heartbeat_s, 3)
+                       if tel.heartbeat_s > -1e300 else None,
+                       "position_ned_m": None if tel.x is None else [float(tel.x[0]), float(-tel.x[1]),
+                                                                      float(-tel.x[2])]}
+            return {"ok": True, **self.status, "queued": self.missions.qsize(), "vehicle": veh,
+                    "socket": self.socket_path}
+        if cmd == "mission":
+            path = req.get("path")
+            if not isinstance(path, str):
+                return {"ok": False, "error": "mission: 'path' (string) required"}
+            from offboard.mission import load_mission
+            try:
+                m = load_mission(path, self.params)
+            except ConfigError as exc:
+                return {"ok": False, "error": str(exc)}
+            with self._id_lock:
+                mid = self._next_id
+                self._next_id += 1
+            self.missions.put((mid, path, m))
+            return {"ok": True, "id": mid, "queued": path, "name": m.name, "duration_s": m.duration_s}
+        if cmd == "abort":
+            self.abort.set()
+            return {"ok": True, "aborting": self.status["state"] == "flying"}
+        return {"ok": False, "error": f"unknown command {cmd!r} (status, mission, abort)"}
+
+    # ---------------------------------------------------------------- main loop
+    def run(self) -> int:
+        srv = self._open_socket()
+        th = threading.Thread(target=self._serve_socket, args=(srv,), name="control-socket", daemon=True)
+        cfg = self.cfg
+        self.link = VehicleLink(cfg.connect, vehicle_sysid=cfg.vehicle_sysid, vehicle_compid=cfg.vehicle_compid,
+                                source_system=cfg.source_system, source_component=cfg.source_component,
+                                baud=cfg.baud)
+        th.start()
+        log.info("serving %s; vehicle link %s", self.socket_path, cfg.connect)
+        try:
+            with StopOnSignal() as sig:
+                self.status["state"] = "idle"
+                while sig() is None:
+                    self.link.heartbeat_if_due()
+                    self.link.poll(0.05)
+                    try:
+                        mid, path, mission = self.missions.get_nowait()
+                    except queue.Empty:
+                        continue
+                    self.abort.clear()
+                    self._fly(mid, mission, lambda: sig() or ("abort request" if self.abort.is_set() else None))
+        finally:
+            self._stop.set()
+            srv.close()
+            th.join(2.0)
+            try:
+                os.unlink(self.socket_path)
+            except FileNotFoundError:
+                pass
+            self.link.close()
+        return 0
+
+    def _finished(self, mid: int, summary: dict) -> None:
+        fin = dict(self.status["finished"])
+        fin[str(mid)] = summary
+        while len(fin) > 20:
+            fin.pop(next(iter(fin)))
+        self.status.update(state="idle", mission=None, id=None, t_mission_s=None, finished=fin)
+        self.status["completed"] += 1
+
+    def _fly(self, mid, mission, stop_flag) -> None:
+        self.status.update(state="flying", mission=mission.name, id=mid, t_mission_s=0.0)
+        try:
+            runlog = RunLog(self.cfg.log_dir, mission.name)
+        except OSError as exc:
+            self._finished(mid, {"mission": mission.name, "result": f"refused: {exc}"})
+            return
+        tlog = TlogWriter(runlog.tlog_path)
+        self.link.tlog = tlog
+
+        def progress(flight, t_m, x):
+            self.status["t_mission_s"] = round(t_m, 3)
+
+        try:
+            f = Flight(self.link, self.params, self.ctrl, self.cfg, mission.trajectory(), mission.duration_s,
+                       mission.name, runlog, progress=progress, stop_flag=stop_flag)
+            summary = f.run()
+        finally:
+            self.link.tlog = None
+            tlog.close()
+        runlog.close()
+        summary.update(tracking_figures(runlog.load()))
+        summary = runlog.finish(summary, self.params, plots=self.cfg.plots)
+        self._finished(mid, {k: summary.get(k) for k in ("mission", "result", "rmse_pos_m", "max_err_pos_m",
+                                                          "run_dir", "tlog", "setpoints_sent", "overruns")})
+
+
+def request(socket_path: str, req: dict, timeout_s: float = 5.0) -> dict:
+    """One request to a running daemon; ConnectionError when none serves ``socket_path``."""
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(timeout_s)
+    try:
+        s.connect(socket_path)
+        s.sendall((json.dumps(req) + "\n").encode())
+        line = s.makefile("r").readline()
+    except (FileNotFoundError, ConnectionRefusedError) as exc:
+        raise ConnectionError(f"no daemon on {socket_path}") from exc
+    finally:
+        s.close()
+    return json.loads(line)

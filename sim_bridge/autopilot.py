@@ -1,0 +1,433 @@
+"""PX4-like autopilot of the simulated vehicle: modes, arming, offboard gate and loss failsafe,
+parameters, and a cascaded position -> attitude -> body-rate controller with a mixer.
+
+Controllers work on the truth in the paper frame (Eq. 1: rates are Euler-angle rates); setpoints
+arrive in PX4's frames and are converted with ``offboard.model.frames`` only. The rate loop
+commands angular acceleration of the model's rates and inverts Eq. (1)-(2) for the torques, then
+the mixer (Eq. 2-3, ``offboard.model.mixer``) gives u, desaturated by scaling the torques.
+Time is sim time in seconds, passed in (``update(t_s)``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import struct
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from offboard.model import frames, mixer
+from offboard.model.params import NU, VehicleParams
+from sim_bridge.config import PX4_PARAM_SPECS, SimConfig
+from sim_bridge.vehicle import Vehicle
+
+log = logging.getLogger("sim_bridge.autopilot")
+
+# PX4 main modes / AUTO sub-modes (px4_custom_mode.h); custom_mode = (sub << 24) | (main << 16).
+MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD = 3, 4, 6
+SUB_TAKEOFF, SUB_LOITER, SUB_RTL, SUB_LAND = 2, 3, 5, 6
+
+
+class Mode(IntEnum):
+    POSCTL = MAIN_POSCTL << 16
+    OFFBOARD = MAIN_OFFBOARD << 16
+    AUTO_TAKEOFF = (SUB_TAKEOFF << 24) | (MAIN_AUTO << 16)
+    AUTO_LOITER = (SUB_LOITER << 24) | (MAIN_AUTO << 16)   # "Hold"
+    AUTO_LAND = (SUB_LAND << 24) | (MAIN_AUTO << 16)
+
+
+def mode_from_px4(main_mode: int, sub_mode: int) -> Mode | None:
+    """DO_SET_MODE param2/param3 -> Mode, or None if not simulated. AUTO without sub = Hold."""
+    if main_mode == MAIN_AUTO and sub_mode == 0:
+        sub_mode = SUB_LOITER
+    if main_mode != MAIN_AUTO:
+        sub_mode = 0
+    try:
+        return Mode((sub_mode << 24) | (main_mode << 16))
+    except ValueError:
+        return None
+
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_LANDED_STATE
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+# COM_OBL_RC_ACT
+OBL_POSITION, OBL_ALTITUDE, OBL_STABILIZED, OBL_RETURN, OBL_LAND, OBL_HOLD, OBL_TERMINATE, OBL_DISARM = range(8)
+
+FORCE_MAGIC = 21196.0
+MAX_RATE_RAD_S = (3.8, 3.8, 3.5)      # attitude loop output limits (PX4 MC_*RATE_MAX-like)
+SIM_PARAM_NAMES = {  # the truth's own parameters, read/write over the PARAM protocol
+    "SIM_MASS": "mass_kg", "SIM_GRAVITY": "gravity_m_s2", "SIM_IXX": "inertia_x_kg_m2",
+    "SIM_IYY": "inertia_y_kg_m2", "SIM_IZZ": "inertia_z_kg_m2", "SIM_ARM_L": "arm_length_m",
+    "SIM_ALPHA": "thrust_coeff_n", "SIM_BETA": "drag_torque_coeff_nm", "SIM_U_MIN": "u_min",
+    "SIM_U_MAX": "u_max"}
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One accepted offboard setpoint, already in the paper frame. ``kind`` picks the fields used."""
+    kind: str                       # "rates" | "attitude" | "actuator" | "position"
+    t_s: float                      # sim time it arrived
+    thrust_01: float = 0.0          # rates/attitude: fraction of 4 alpha u_max
+    rates_paper_rad_s: tuple = ()   # rates: body rates FLU
+    euler_paper_rad: tuple = ()     # attitude: ZYX Euler angles (paper)
+    u: tuple = ()                   # actuator: the four rotor inputs (exact)
+    position_paper_m: tuple | None = None   # position: any of these may be None
+    velocity_paper_m_s: tuple | None = None
+    accel_paper_m_s2: tuple | None = None
+    yaw_paper_rad: float | None = None
+    yaw_rate_paper_rad_s: float | None = None
+
+
+class Params:
+    """PX4 parameter store (name -> value) with PX4's bytewise INT32 encoding on the wire."""
+
+    def __init__(self, px4: dict, vehicle: VehicleParams):
+        self.values: dict[str, float | int] = dict(px4)
+        self.types: dict[str, str] = {n: PX4_PARAM_SPECS[n][0] for n in px4}
+        for name, field in SIM_PARAM_NAMES.items():
+            self.values[name] = float(getattr(vehicle, field))
+            self.types[name] = "f"
+        self.names = sorted(self.values)
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def wire(self, name: str) -> tuple[float, int]:
+        """(param_value float as sent, MAV_PARAM_TYPE). INT32 bits go bytewise into the float."""
+        if self.types[name] == "i":
+            return struct.unpack("<f", struct.pack("<i", int(self.values[name])))[0], 6
+        return float(self.values[name]), 9
+
+    @staticmethod
+    def decode(value: float, param_type: int) -> float | int:
+        if param_type in (1, 2, 3, 4, 5, 6):  # (U)INT8..INT32, bytewise (PX4)
+            return struct.unpack("<i", struct.pack("<f", value))[0]
+        return float(value)
+
+
+class Autopilot:
+    """Mode/arming state machine plus controllers; ``update(t_s)`` returns u for the next step."""
+
+    def __init__(self, cfg: SimConfig, vehicle: Vehicle, notify):
+        self.cfg = cfg
+        self.vehicle = vehicle
+        self.notify = notify        # notify(severity:int, text:str) -> STATUSTEXT
+        self.params = Params(cfg.px4_params, cfg.vehicle)
+        self.g = cfg.gains
+        self.mode = Mode.POSCTL
+        self.armed = False
+        self.terminated = False
+        self.setpoint: Setpoint | None = None
+        self.last_setpoint_t_s: float | None = None
+        self.failsafe_count = 0
+        self.errors = 0             # control-path exceptions, logged and counted
+        self.takeoff_alt_m = 0.0
+        self._hold_pos = np.zeros(3)
+        self._hold_yaw = 0.0
+        self._vel_int = np.zeros(3)
+        self._armed_t_s = 0.0
+        self._flown = False
+        self._landed_t_s: float | None = None
+        self._t_s = 0.0
+        self._u = np.zeros(NU)
+
+    # ---------------------------------------------------------------- state queries
+    def p(self, name: str):
+        return self.params.values[name]
+
+    def landed_state(self) -> int:
+        if self.vehicle.on_ground:
+            return LANDED_ON_GROUND
+        if self.mode == Mode.AUTO_TAKEOFF:
+            return LANDED_TAKEOFF
+        if self.mode == Mode.AUTO_LAND:
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    def offboard_signal_ok(self, t_s: float) -> bool:
+        return (self.last_setpoint_t_s is not None and self.setpoint is not None
+                and t_s - self.last_setpoint_t_s <= float(self.p("COM_OF_LOSS_T")))
+
+    # ---------------------------------------------------------------- inputs
+    def on_setpoint(self, sp: Setpoint) -> None:
+        """Accepted setpoint: proof of life in any mode; acts only in OFFBOARD."""
+        self.setpoint = sp
+        self.last_setpoint_t_s = sp.t_s
+
+    def set_param(self, name: str, value) -> str | None:
+        """Validate and set; returns an error text (value unchanged) or None."""
+        if name in SIM_PARAM_NAMES:
+            field = SIM_PARAM_NAMES[name]
+            value = float(value)
+            if not math.isfinite(value) or value < 0.0 or (value == 0.0 and field != "u_min"):
+                return f"{name}: {value} must be finite and positive"
+            newp = dataclasses.replace(self.vehicle.params, **{field: value})
+            if not newp.u_min < newp.u_hover < newp.u_max:
+                return f"{name}: {value} leaves no hover input inside [u_min, u_max]"
+            self.vehicle.set_params(newp)
+            self.params.values[name] = value
+            return None
+        kind, lo, hi = PX4_PARAM_SPECS[name]
+        if kind == "i":
+            value = int(value)
+        else:
+            value = float(value)
+            if not math.isfinite(value):
+                return f"{name}: not finite"
+        if not lo <= value <= hi:
+            return f"{name}: {value} outside [{lo}, {hi}]"
+        self.params.values[name] = value
+        return None
+
+    # ---------------------------------------------------------------- commands (return MAV_RESULT)
+    def command_arm(self, arm: bool, force: bool, t_s: float) -> int:
+        if arm:
+            if self.armed:
+                return ACCEPTED
+            if self.terminated:
+                self.notify(3, "Arming denied: flight termination active, reboot required")
+                return DENIED
+            if not self.vehicle.on_ground:
+                self.notify(3, "Arming denied: vehicle not landed")
+                return DENIED
+            if self.mode == Mode.OFFBOARD and not self.offboard_signal_ok(t_s):
+                self.notify(3, "Arming denied: no offboard signal")
+                return TEMPORARILY_REJECTED
+            self.armed = True
+            self._armed_t_s = t_s
+            self._flown = False
+            self._landed_t_s = None
+            self._vel_int[:] = 0.0
+            self._enter_hold_target()
+            self.notify(6, "Armed by external command")
+            return ACCEPTED
+        if not self.armed:
+            return ACCEPTED
+        if not self.vehicle.on_ground and not force:
+            self.notify(3, "Disarming denied: not landed")
+            return DENIED
+        self._disarm("Disarmed by external command")
+        return ACCEPTED
+
+    def command_set_mode(self, mode: Mode, t_s: float) -> int:
+        if mode == Mode.OFFBOARD and not self.offboard_signal_ok(t_s):
+            self.notify(4, "Switching to Offboard is currently not available: no offboard signal")
+            return TEMPORARILY_REJECTED
+        if mode == Mode.AUTO_TAKEOFF:
+            return self.command_takeoff(float("nan"), t_s)
+        self._set_mode(mode)
+        return ACCEPTED
+
+    def command_takeoff(self, alt_amsl_m: float, t_s: float) -> int:
+        rel = float(self.p("MIS_TAKEOFF_ALT"))
+        if math.isfinite(alt_amsl_m):
+            rel = alt_amsl_m - self.cfg.home.alt_amsl_m
+            if not 0.5 <= rel <= 1000.0:
+                self.notify(3, f"Takeoff denied: altitude {alt_amsl_m:.1f} m AMSL is {rel:.1f} m above home")
+                return DENIED
+        self.takeoff_alt_m = rel
+        self._set_mode(Mode.AUTO_TAKEOFF)
+        return ACCEPTED
+
+    def command_land(self) -> int:
+        self._set_mode(Mode.AUTO_LAND)
+        return ACCEPTED
+
+    # ---------------------------------------------------------------- mode logic
+    def _set_mode(self, mode: Mode) -> None:
+        if mode != self.mode:
+            log.info("mode %s -> %s", self.mode.name, mode.name)
+        self.mode = mode
+        self._vel_int[:] = 0.0
+        self._enter_hold_target()
+
+    def _enter_hold_target(self) -> None:
+        x = self.vehicle.x
+        self._hold_pos = x[0:3].copy()
+        # brake: aim where the current velocity would stop at ~1.5 m/s^2
+        v = x[3:6]
+        self._hold_pos[0:2] += v[0:2] * np.abs(v[0:2]) / 3.0
+        self._hold_yaw = float(x[8])
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self._landed_t_s = None
+        self.notify(6, why)
+        log.info("%s", why)
+
+    def _failsafe_offboard_lost(self) -> None:
+        self.failsafe_count += 1
+        act = int(self.p("COM_OBL_RC_ACT"))
+        if act in (OBL_POSITION, OBL_ALTITUDE, OBL_STABILIZED, OBL_HOLD):
+            self.notify(4, "Failsafe: offboard lost, activating Hold")
+            self._set_mode(Mode.AUTO_LOITER)
+        elif act in (OBL_RETURN, OBL_LAND):
+            self.notify(4, "Failsafe: offboard lost, activating Land")
+            self._set_mode(Mode.AUTO_LAND)
+        elif act == OBL_TERMINATE:
+            self.notify(2, "Failsafe: offboard lost, flight termination")
+            self.terminated = True
+            self._set_mode(Mode.AUTO_LOITER)
+            self._disarm("Disarmed by flight termination")
+        else:
+            self.notify(2, "Failsafe: offboard lost, disarming")
+            self._set_mode(Mode.AUTO_LOITER)
+            self._disarm("Disarmed by offboard-loss failsafe")
+
+    def _supervise(self, t_s: float) -> None:
+        """Offboard loss, takeoff completion, auto-disarm (COM_DISARM_LAND / COM_DISARM_PRFLT)."""
+        if self.mode == Mode.OFFBOARD and not self.offboard_signal_ok(t_s):
+            self._failsafe_offboard_lost()
+        if not self.armed:
+            return
+        v = self.vehicle
+        if not v.on_ground:
+            self._flown = True
+            self._landed_t_s = None
+        if self.mode == Mode.AUTO_TAKEOFF and abs(v.x[2] - self.takeoff_alt_m) < 0.15 and abs(v.x[5]) < 0.3:
+            self.notify(6, "Takeoff complete, holding")
+            self._set_mode(Mode.AUTO_LOITER)
+            self._hold_pos[2] = self.takeoff_alt_m
+        if v.on_ground and self._flown:
+            if self._landed_t_s is None:
+                self._landed_t_s = t_s
+                self.notify(6, "Landing detected")
+            lim = float(self.p("COM_DISARM_LAND"))
+            if lim > 0.0 and t_s - self._landed_t_s >= lim:
+                self._disarm("Disarmed after landing")
+        elif v.on_ground and not self._flown:
+            lim = float(self.p("COM_DISARM_PRFLT"))
+            if lim > 0.0 and t_s - self._armed_t_s >= lim:
+                self._disarm("Disarmed: no takeoff after arming")
+
+    # ---------------------------------------------------------------- control
+    def update(self, t_s: float, h: float) -> np.ndarray:
+        """Supervise, then compute u for the next physics step of h seconds."""
+        self._t_s = t_s
+        self._supervise(t_s)
+        if not self.armed:
+            return np.zeros(NU)
+        try:
+            return self._control(h)
+        except (ValueError, ArithmeticError) as exc:
+            self.errors += 1
+            log.error("control error #%d in %s: %s; commanding idle", self.errors, self.mode.name, exc)
+            return np.full(NU, self.vehicle.params.u_min)
+
+    def _idle(self) -> np.ndarray:
+        return np.full(NU, self.vehicle.params.u_min)
+
+    def _control(self, h: float) -> np.ndarray:
+        v = self.vehicle
+        x = v.x
+        mode = self.mode
+        if mode == Mode.OFFBOARD:
+            sp = self.setpoint
+            if sp.kind == "actuator":
+                return np.array(sp.u)
+            if sp.kind == "rates":
+                return self._rate_control(sp.thrust_01 * self._max_thrust(), sp.rates_paper_rad_s)
+            if sp.kind == "attitude":
+                return self._attitude_control(sp.thrust_01 * self._max_thrust(), sp.euler_paper_rad, 0.0)
+            yaw = x[8] if sp.yaw_paper_rad is None else sp.yaw_paper_rad
+            return self._position_control(h, sp.position_paper_m, sp.velocity_paper_m_s, sp.accel_paper_m_s2,
+                                          yaw, sp.yaw_rate_paper_rad_s or 0.0, ground_ok=True)
+        if mode == Mode.AUTO_TAKEOFF:
+            tgt = np.array([self._hold_pos[0], self._hold_pos[1], self.takeoff_alt_m])
+            return self._position_control(h, tgt, None, None, self._hold_yaw, 0.0, ground_ok=True,
+                                          vz_max=float(self.p("MPC_TKO_SPEED")))
+        if mode == Mode.AUTO_LAND:
+            if v.on_ground:
+                return self._idle()
+            vel = np.array([0.0, 0.0, -float(self.p("MPC_LAND_SPEED"))])
+            return self._position_control(h, self._hold_pos, vel, None, self._hold_yaw, 0.0, ground_ok=False,
+                                          xy_only_pos=True)
+        # POSCTL (no RC: holds) and AUTO.LOITER: hold; on the ground stay down
+        if v.on_ground:
+            return self._idle()
+        return self._position_control(h, self._hold_pos, None, None, self._hold_yaw, 0.0, ground_ok=False)
+
+    def _max_thrust(self) -> float:
+        p = self.vehicle.params
+        return 4.0 * p.thrust_coeff_n * p.u_max
+
+    def _position_control(self, h, pos, vel, acc, yaw, yaw_rate, ground_ok, vz_max=None, xy_only_pos=False):
+        """Position P -> velocity PI -> acceleration -> thrust vector and attitude (paper frame)."""
+        g = self.g
+        x = self.vehicle.x
+        p = self.vehicle.params
+        v_sp = np.zeros(3) if vel is None else np.array(vel, dtype=float)
+        if pos is not None:
+            err = np.asarray(pos, dtype=float) - x[0:3]
+            if xy_only_pos:
+                err[2] = 0.0
+            v_sp = v_sp + g.position_p * err
+        vxy = math.hypot(v_sp[0], v_sp[1])
+        if vxy > g.max_velocity_xy_m_s:
+            v_sp[0:2] *= g.max_velocity_xy_m_s / vxy
+        vzm = g.max_velocity_z_m_s if vz_max is None else vz_max
+        v_sp[2] = min(max(v_sp[2], -vzm), vzm)
+        ev = v_sp - x[3:6]
+        self._vel_int = np.clip(self._vel_int + g.velocity_i * ev * h, -3.0, 3.0)
+        a_sp = g.velocity_p * ev + self._vel_int
+        if acc is not None:
+            a_sp = a_sp + np.asarray(acc, dtype=float)
+        # thrust vector F = m (a + g e3), tilt-limited (paper world z up)
+        fz_w = max(p.mass_kg * (a_sp[2] + p.gravity_m_s2), 0.1 * p.mass_kg * p.gravity_m_s2)
+        fxy = p.mass_kg * a_sp[0:2]
+        tmax = math.tan(math.radians(g.max_tilt_deg))
+        nxy = math.hypot(fxy[0], fxy[1])
+        if nxy > tmax * fz_w:
+            fxy = fxy * (tmax * fz_w / nxy)
+        F = np.array([fxy[0], fxy[1], fz_w])
+        thrust = min(float(np.linalg.norm(F)), 0.95 * self._max_thrust())
+        b3 = F / np.linalg.norm(F)
+        # Eq. (1): R e3 in the yaw frame = [c(phi) s(theta), -s(phi), c(phi) c(theta)]
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        ax = cy * b3[0] + sy * b3[1]
+        ay = -sy * b3[0] + cy * b3[1]
+        phi = math.asin(max(-1.0, min(1.0, -ay)))
+        theta = math.atan2(ax, b3[2])
+        return self._attitude_control(thrust, (phi, theta, yaw), yaw_rate)
+
+    def _attitude_control(self, thrust_n, euler_sp, yaw_rate_ff):
+        """Euler-angle P -> Euler-rate setpoint (the model's p, q, r)."""
+        x = self.vehicle.x
+        k = self.g.attitude_p
+        e_yaw = (euler_sp[2] - x[8] + math.pi) % (2.0 * math.pi) - math.pi
+        rate_sp = (k * (euler_sp[0] - x[6]), k * (euler_sp[1] - x[7]), k * e_yaw + yaw_rate_ff)
+        rate_sp = tuple(min(max(r, -m), m) for r, m in zip(rate_sp, MAX_RATE_RAD_S))
+        return self._euler_rate_control(thrust_n, rate_sp)
+
+    def _rate_control(self, thrust_n, body_rates_paper):
+        """Body-rate setpoint (FLU) -> Euler-rate setpoint -> torques (PX4's rate loop analogue)."""
+        x = self.vehicle.x
+        er = frames.euler_rates_from_body_rates(x[6:9], body_rates_paper)
+        return self._euler_rate_control(thrust_n, er)
+
+    def _euler_rate_control(self, thrust_n, rate_sp):
+        """Rate P on the model's rates; torques invert Eq. (1) rows 10-12; mixer Eq. (2)-(3)."""
+        v = self.vehicle
+        p = v.params
+        x = v.x
+        kr = self.g.rate_p
+        P, Q, R = x[9], x[10], x[11]
+        Ix, Iy, Iz = p.inertia_x_kg_m2, p.inertia_y_kg_m2, p.inertia_z_kg_m2
+        Mx = Ix * kr * (rate_sp[0] - P) - (Iy - Iz) * Q * R
+        My = Iy * kr * (rate_sp[1] - Q) - (Iz - Ix) * P * R
+        Mz = Iz * kr * (rate_sp[2] - R) - (Ix - Iy) * P * Q
+        u0 = thrust_n / (4.0 * p.thrust_coeff_n)
+        du = mixer.u_from_wrench((0.0, Mx, My, Mz), p)
+        # desaturate: largest torque scale k in [0, 1] keeping every rotor in bounds
+        kk = 1.0
+        for d in du:
+            if u0 + kk * d > p.u_max:
+                kk = max(0.0, (p.u_max - u0) / d)
+            elif u0 + kk * d < p.u_min:
+                kk = max(0.0, (p.u_min - u0) / d)
+        lo, hi = p.u_min, p.u_max
+        return np.array([min(max(u0 + kk * d, lo), hi) for d in du])

@@ -1,0 +1,198 @@
+"""`sim-bridge bench [--json]`: CPU use in real time and lockstep speed of a 60 s closed-loop flight.
+
+The lockstep client is deliberately minimal (pymavlink, one ODOMETRY in -> one setpoint out): an
+altitude/attitude PD on the attitude-rate interface, or the same through the actuator interface.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import socket
+import subprocess
+import sys
+import time
+
+from sim_bridge.mavlink import mavlink
+
+HOVER_THRUST_01 = 0.5006  # 3.504 / 7.0 for config/vehicle.yaml
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class LockstepPilot:
+    """Minimal lockstep client: wait for ODOMETRY, answer one setpoint, repeat."""
+
+    def __init__(self, listen_port: int, bridge_port: int, timeout_s: float = 5.0):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", listen_port))
+        self.sock.settimeout(timeout_s)
+        self.bridge = ("127.0.0.1", bridge_port)
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=191)
+        self.mav.robust_parsing = True
+        self.acks: dict[int, int] = {}
+        self.heartbeat = None
+        self.last_time_us = -1
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def _pump(self, want: str):
+        """Read datagrams until a message of type `want` arrives; raises socket.timeout."""
+        while True:
+            data, _ = self.sock.recvfrom(65535)
+            for m in self.mav.parse_buffer(data) or []:
+                t = m.get_type()
+                if t == "COMMAND_ACK":
+                    self.acks[m.command] = m.result
+                elif t == "HEARTBEAT":
+                    self.heartbeat = m
+                if t == want:
+                    return m
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.bridge)
+
+    def command(self, cmd: int, *p: float) -> int:
+        p = list(p) + [0.0] * (7 - len(p))
+        self.acks.pop(cmd, None)
+        self.send(self.mav.command_long_encode(1, 1, cmd, 0, *p))
+        while cmd not in self.acks:
+            self._pump("COMMAND_ACK")
+        return self.acks[cmd]
+
+    def wait_odometry(self):
+        """The next step's ODOMETRY (idle re-sends of an older time are skipped)."""
+        while True:
+            m = self._pump("ODOMETRY")
+            if m.time_usec > self.last_time_us:
+                self.last_time_us = m.time_usec
+                return m
+
+    def setpoint(self, odo, z_sp_ned: float, interface: str) -> None:
+        roll, pitch, _ = _euler(odo.q)
+        vz = _vz_ned(odo)
+        thrust = HOVER_THRUST_01 * (1.0 + 0.25 * (odo.z - z_sp_ned) + 0.35 * vz)
+        thrust = min(max(thrust, 0.1), 0.9)
+        rr, pr, yr = -4.0 * roll - 0.5 * odo.rollspeed, -4.0 * pitch - 0.5 * odo.pitchspeed, -odo.yawspeed
+        if interface == "rates":
+            self.send(self.mav.set_attitude_target_encode(0, 1, 1, 128, [0.0] * 4, rr, pr, yr, thrust))
+        else:
+            self.send(self.mav.set_actuator_control_target_encode(
+                0, 0, 1, 1, [0.02 * rr, 0.02 * pr, 0.02 * yr, thrust, 0.0, 0.0, 0.0, 0.0]))
+
+
+def _euler(q):
+    w, x, y, z = q
+    return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)), math.asin(max(-1, min(1, 2 * (w * y - z * x)))),
+            math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def _vz_ned(odo) -> float:
+    """World-down velocity from ODOMETRY's body-FRD velocity (small-angle: pitch/roll terms)."""
+    roll, pitch, _ = _euler(odo.q)
+    return -math.sin(pitch) * odo.vx + math.sin(roll) * math.cos(pitch) * odo.vy + \
+        math.cos(roll) * math.cos(pitch) * odo.vz
+
+
+def fly(pilot: LockstepPilot, duration_s: float, interface: str = "rates", z_sp_ned: float = -3.0, odo=None,
+        trim_streams: bool = False):
+    """Closed-loop lockstep flight from the last ODOMETRY seen (`odo`, else wait for one);
+    returns the ODOMETRY messages of the flight (one per step)."""
+    odo = pilot.wait_odometry() if odo is None else odo
+    if trim_streams:  # a client that only needs the step telemetry turns the rest off
+        for name in ("ATTITUDE", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "ALTITUDE", "BATTERY_STATUS", "SYS_STATUS"):
+            pilot.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, getattr(mavlink, f"MAVLINK_MSG_ID_{name}"), -1)
+    for _ in range(10):  # prime the offboard gate (each setpoint advances one step)
+        pilot.setpoint(odo, z_sp_ned, interface)
+        odo = pilot.wait_odometry()
+    if pilot.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) != 0:
+        raise RuntimeError("OFFBOARD refused")
+    if pilot.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) != 0:
+        raise RuntimeError("arming refused")
+    out = []
+    t_end_us = odo.time_usec + int(duration_s * 1e6)
+    while odo.time_usec < t_end_us:
+        pilot.setpoint(odo, z_sp_ned, interface)
+        odo = pilot.wait_odometry()
+        out.append(odo)
+    return out
+
+
+def _start_bridge(listen: int, target: int, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "sim_bridge", "--listen-port", str(listen),
+                             "--target-port", str(target), "--log-level", "WARNING", *extra])
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
+def bench_lockstep(duration_s: float, interface: str, step_s: float, trim_streams: bool = False) -> dict:
+    listen, target = _free_port(), _free_port()
+    pilot = LockstepPilot(target, listen, timeout_s=10.0)
+    proc = _start_bridge(listen, target, "--lockstep", "--lockstep-step", str(step_s))
+    try:
+        odo = pilot.wait_odometry()  # bridge up: step telemetry at t = 0
+        w0 = time.perf_counter()
+        out = fly(pilot, duration_s, interface, odo=odo, trim_streams=trim_streams)
+        wall = time.perf_counter() - w0
+    finally:
+        _stop(proc)
+        pilot.close()
+    sim = (out[-1].time_usec - out[0].time_usec) / 1e6
+    return {"interface": interface, "step_s": step_s, "trimmed_streams": trim_streams, "sim_s": round(sim, 3), "wall_s": round(wall, 3),
+            "speed_x": round(sim / wall, 1), "final_z_ned_m": round(out[-1].z, 3)}
+
+
+def bench_realtime(seconds: float) -> dict:
+    listen, target = _free_port(), _free_port()
+    proc = _start_bridge(listen, target)
+    try:
+        time.sleep(2.0)  # start-up and JIT cache load excluded
+        t0 = _cpu_s(proc.pid)
+        w0 = time.perf_counter()
+        time.sleep(seconds)
+        cpu = _cpu_s(proc.pid) - t0
+        wall = time.perf_counter() - w0
+    finally:
+        _stop(proc)
+    return {"seconds": round(wall, 2), "cpu_percent_of_one_core": round(100.0 * cpu / wall, 1)}
+
+
+def _cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="sim-bridge bench", description=__doc__)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--realtime-seconds", type=float, default=10.0)
+    ap.add_argument("--flight-seconds", type=float, default=60.0)
+    ap.add_argument("--step", type=float, default=0.02, help="lockstep control period (s)")
+    args = ap.parse_args(argv)
+    res = {"realtime_default_rates": bench_realtime(args.realtime_seconds),
+           "lockstep_rates": bench_lockstep(args.flight_seconds, "rates", args.step),
+           "lockstep_actuator": bench_lockstep(args.flight_seconds, "actuator", args.step),
+           "lockstep_rates_step_streams_only": bench_lockstep(args.flight_seconds, "rates", args.step, True),
+           "lockstep_actuator_step_streams_only": bench_lockstep(args.flight_seconds, "actuator", args.step, True),
+           "client_cpu_s": round(resource.getrusage(resource.RUSAGE_SELF).ru_utime, 2)}
+    if args.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k}: {v}")
+    return 0

@@ -1,0 +1,151 @@
+"""Truth physics of the simulated vehicle: the paper's model (Eq. 1-3) stepped by RK4 (Eq. 4).
+
+State ``x`` (12,) and input ``u`` (4,) are the paper's (``offboard.model.dynamics``): world
+north-west-up, body forward-left-up, rates are Euler-angle rates. Optional fidelity on top:
+first-order rotor lag on u, wind (steady + Ornstein-Uhlenbeck gusts) acting through linear drag,
+ground contact (no sinking; on the ground the state is frozen until thrust exceeds weight), and
+white noise on what telemetry reports (``measure``), never on the truth.
+
+Bit-exactness: with no lag, no wind and the vehicle off the ground, ``step(u, h)`` is exactly
+``rk4_step(x, u, prm, h)``; one lockstep period of ``n`` physics steps is ``n`` such RK4 steps
+of ``h = T / n`` with u held (tests/test_sim_physics.py pins this).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from offboard.model import frames
+from offboard.model.dynamics import JIT, f_cont, rk4_step
+from offboard.model.params import NU, NX, VehicleParams
+from sim_bridge.config import NoiseConfig, PhysicsConfig
+
+
+@njit(**JIT)
+def rk4_step_drag(x, u, prm, h, wind_paper, c_over_m, out, scratch):
+    """RK4 of Eq. (1) plus the drag acceleration c/m (v_wind - v) (same stages as ``rk4_step``)."""
+    k1 = scratch[0]
+    k2 = scratch[1]
+    k3 = scratch[2]
+    k4 = scratch[3]
+    xt = scratch[4]
+    f_cont(x, u, prm, k1)
+    for i in range(3):
+        k1[3 + i] += c_over_m * (wind_paper[i] - x[3 + i])
+    for i in range(NX):
+        xt[i] = x[i] + 0.5 * h * k1[i]
+    f_cont(xt, u, prm, k2)
+    for i in range(3):
+        k2[3 + i] += c_over_m * (wind_paper[i] - xt[3 + i])
+    for i in range(NX):
+        xt[i] = x[i] + 0.5 * h * k2[i]
+    f_cont(xt, u, prm, k3)
+    for i in range(3):
+        k3[3 + i] += c_over_m * (wind_paper[i] - xt[3 + i])
+    for i in range(NX):
+        xt[i] = x[i] + h * k3[i]
+    f_cont(xt, u, prm, k4)
+    for i in range(3):
+        k4[3 + i] += c_over_m * (wind_paper[i] - xt[3 + i])
+    for i in range(NX):
+        out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+class Vehicle:
+    """The truth. ``step(u_cmd, h)`` advances it by h seconds; ``x`` is the paper state."""
+
+    def __init__(self, params: VehicleParams, physics: PhysicsConfig, rng: np.random.Generator):
+        self.params = params
+        self.prm = params.as_array()
+        self.physics = physics
+        self.rng = rng  # wind gusts only (noise has its own generator, see ``Sensors``)
+        self.x = np.zeros(NX)
+        self.u = np.zeros(NU)          # rotor inputs acting now (after lag)
+        self.on_ground = True
+        self.gust_paper_m_s = np.zeros(3)
+        self._next = np.zeros(NX)
+        self._scratch = np.zeros((5, NX))
+        w = physics.wind
+        self._steady_paper_m_s = frames.world_ned_to_paper(w.steady_ned_m_s)
+        self._wind_on = w.drag_coeff_n_s_m > 0.0
+        self._wind_paper = np.zeros(3)
+
+    def set_params(self, params: VehicleParams) -> None:
+        self.params = params
+        self.prm = params.as_array()
+
+    @property
+    def wind_paper_m_s(self) -> np.ndarray:
+        return self._steady_paper_m_s + self.gust_paper_m_s
+
+    def thrust_n(self) -> float:
+        return float(self.params.thrust_coeff_n * self.u.sum())
+
+    def step(self, u_cmd: np.ndarray, h: float, motors_on: bool = True) -> None:
+        p = self.params
+        if motors_on:
+            um = p.u_max
+            uc = np.array([min(max(float(v), 0.0), um) for v in u_cmd])
+        else:
+            uc = np.zeros(NU)
+        tau = self.physics.motor_time_constant_s
+        if tau > 0.0:
+            self.u += (uc - self.u) * (1.0 - math.exp(-h / tau))  # exact first-order lag, u held
+        else:
+            self.u[:] = uc
+        w = self.physics.wind
+        if w.gust_std_m_s > 0.0:  # Ornstein-Uhlenbeck gust per axis (exact discretization)
+            a = math.exp(-h / w.gust_time_constant_s)
+            self.gust_paper_m_s = (a * self.gust_paper_m_s
+                                   + w.gust_std_m_s * math.sqrt(1.0 - a * a) * self.rng.standard_normal(3))
+        if self.on_ground:
+            if self.thrust_n() <= p.mass_kg * p.gravity_m_s2:
+                self._freeze_on_ground()
+                return
+            self.on_ground = False
+        if self._wind_on:
+            self._wind_paper[:] = self.wind_paper_m_s
+            rk4_step_drag(self.x, self.u, self.prm, h, self._wind_paper,
+                          w.drag_coeff_n_s_m / p.mass_kg, self._next, self._scratch)
+        else:
+            rk4_step(self.x, self.u, self.prm, h, self._next, self._scratch)
+        self.x, self._next = self._next, self.x
+        if self.x[2] < 0.0:  # touchdown: no sinking
+            self.on_ground = True
+            self._freeze_on_ground()
+
+    def _freeze_on_ground(self) -> None:
+        """Resting on flat ground: z = 0, level, no motion (x, y and yaw kept)."""
+        x = self.x
+        x[2] = 0.0
+        x[3:6] = 0.0
+        x[6:8] = 0.0
+        x[9:12] = 0.0
+
+
+class Sensors:
+    """Noisy view of the truth in PX4's frames (NED world, FRD body), from its own RNG."""
+
+    def __init__(self, noise: NoiseConfig, rng: np.random.Generator):
+        self.noise = noise
+        self.rng = rng
+        self._std = np.array([noise.position_std_m] * 3 + [noise.velocity_std_m_s] * 3
+                             + [noise.attitude_std_rad] * 3 + [noise.rate_std_rad_s] * 3)
+        self._on = bool(np.any(self._std > 0.0))
+
+    def measure(self, x: np.ndarray) -> dict:
+        """Truth (paper state) -> named NED/FRD measurements (with noise if configured)."""
+        n = self.rng.standard_normal(12) * self._std if self._on else np.zeros(12)
+        ned = frames.state_paper_to_ned(x)
+        rate_frd = frames.body_paper_to_frd(frames.body_rates_from_euler_rates(x[6:9], x[9:12]))
+        euler = ned["euler_ned_rad"] + n[6:9]
+        euler[2] = (euler[2] + math.pi) % (2.0 * math.pi) - math.pi
+        return {
+            "position_ned_m": ned["position_ned_m"] + n[0:3],
+            "velocity_ned_m_s": ned["velocity_ned_m_s"] + n[3:6],
+            "euler_ned_rad": euler,
+            "quat_ned": frames.quat_from_euler(euler),
+            "body_rate_frd_rad_s": rate_frd + n[9:12],
+        }
