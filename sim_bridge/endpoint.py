@@ -30,7 +30,6 @@ log = logging.getLogger("sim_bridge")
 
 MAV_CMD_LOCKSTEP_ADVANCE = mavlink.MAV_CMD_USER_1  # 31010, param1 = seconds (NaN: lockstep.step_s)
 STEP_STREAMS = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY")  # sent after every lockstep
-EARTH_RADIUS_M = 6378137.0
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -47,19 +46,6 @@ MAX_BODY_RATE_RAD_S = 50.0    # setpoint fields beyond these are rejected as out
 MAX_POSITION_M = 1.0e4
 MAX_VELOCITY_M_S = 50.0
 MAX_ACCEL_M_S2 = 50.0
-
-
-# ---- private geodesy helpers (frame conversion NED <-> WGS84, flat earth around home).
-# TODO(frames): belongs in offboard/model/frames.py; asked for in the sim_bridge report.
-def _sim_geodetic_from_ned(home_lat_deg, home_lon_deg, position_ned_m):
-    lat = home_lat_deg + math.degrees(position_ned_m[0] / EARTH_RADIUS_M)
-    lon = home_lon_deg + math.degrees(position_ned_m[1] / (EARTH_RADIUS_M * math.cos(math.radians(home_lat_deg))))
-    return lat, lon
-
-
-# ---- private helper (world NED -> body FRD), TODO(frames): ask for frames.world_to_body.
-def _sim_world_to_body(euler_ned_rad, v_ned):
-    return frames.rotation_matrix(euler_ned_rad).T @ np.asarray(v_ned, dtype=float)
 
 
 def _reset_parser(mav) -> None:
@@ -694,7 +680,7 @@ class SimBridge:
     def _msg_odometry(self):
         o = self.obs()
         p, q, w = o["position_ned_m"], o["quat_ned"], o["body_rate_frd_rad_s"]
-        vb = _sim_world_to_body(o["euler_ned_rad"], o["velocity_ned_m_s"])  # MAVLink: velocity in child frame
+        vb = frames.world_ned_to_body_frd(o["euler_ned_rad"], o["velocity_ned_m_s"])  # MAVLink: velocity in child frame
         n = self.cfg.physics.noise
         pc = [0.0] * 21
         vc = [0.0] * 21
@@ -709,7 +695,7 @@ class SimBridge:
     def _global(self):
         o = self.obs()
         h = self.cfg.home
-        lat, lon = _sim_geodetic_from_ned(h.lat_deg, h.lon_deg, o["position_ned_m"])
+        lat, lon = frames.geodetic_from_ned(h.lat_deg, h.lon_deg, o["position_ned_m"])
         alt = h.alt_amsl_m - o["position_ned_m"][2]
         return o, lat, lon, alt
 

@@ -68,3 +68,15 @@ def test_tilt_toward_north_accelerates_north(params):
 def test_bad_quaternion_raises():
     with pytest.raises(ValueError, match="quaternion"):
         frames.euler_from_quat([np.nan, 0, 0, 1])
+
+
+def test_body_world_and_geodetic(rng):
+    for _ in range(20):
+        e = rng.uniform([-1.0, -1.0, -3.0], [1.0, 1.0, 3.0])
+        v = rng.normal(size=3)
+        np.testing.assert_allclose(frames.body_frd_to_world_ned(e, frames.world_ned_to_body_frd(e, v)), v,
+                                   atol=1e-12)
+    lat, lon = frames.geodetic_from_ned(47.0, 8.0, [1000.0, 0.0, 0.0])
+    assert lat - 47.0 == pytest.approx(1000.0 / 111_319.49, rel=1e-4) and lon == 8.0
+    lat, lon = frames.geodetic_from_ned(60.0, 8.0, [0.0, 1000.0, 0.0])
+    assert lon - 8.0 == pytest.approx(2 * 1000.0 / 111_319.49, rel=1e-4)  # cos 60 = 1/2

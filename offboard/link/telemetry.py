@@ -48,7 +48,7 @@ def state_from_odometry(msg, max_abs_position_m: float = 1e5, max_speed_m_s: flo
         raise TelemetryError(f"ODOMETRY out of range: position {pos}, velocity {vel}, rates {w}")
     e_ned = frames.euler_from_quat(q)
     if msg.child_frame_id == MAV_FRAME_BODY_FRD:
-        vel_ned = frames.rotation_matrix(e_ned) @ np.asarray(vel, dtype=float)
+        vel_ned = frames.body_frd_to_world_ned(e_ned, vel)
     elif msg.child_frame_id == MAV_FRAME_LOCAL_NED:
         vel_ned = np.asarray(vel, dtype=float)
     else:
@@ -62,10 +62,9 @@ def odometry_fields_from_state(x) -> dict:
     """The inverse map (paper state -> ODOMETRY fields, velocity in BODY_FRD), for vehicles and tests."""
     s = frames.state_paper_to_ned(x)
     e = s["euler_ned_rad"]
-    R = frames.rotation_matrix(e)
     return {
         "position_ned_m": s["position_ned_m"],
         "q": frames.quat_from_euler(e),
-        "velocity_frd_m_s": R.T @ s["velocity_ned_m_s"],
+        "velocity_frd_m_s": frames.world_ned_to_body_frd(e, s["velocity_ned_m_s"]),
         "body_rate_frd_rad_s": frames.body_rates_from_euler_rates(e, s["euler_rate_ned_rad_s"]),
     }

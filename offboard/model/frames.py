@@ -112,3 +112,23 @@ def euler_rates_from_body_rates(euler, body_rates) -> np.ndarray:
         raise ValueError("Euler-rate map is singular at pitch = +-90 deg")
     sf, cf, tt = math.sin(phi), math.cos(phi), math.tan(th)
     return np.array([p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct])
+
+
+EARTH_RADIUS_M = 6_378_137.0  # WGS84 equatorial radius
+
+
+def world_ned_to_body_frd(euler_ned_rad, v_ned) -> np.ndarray:
+    """A world NED vector in the FRD body axes (e.g. ODOMETRY velocity in MAV_FRAME_BODY_FRD)."""
+    return rotation_matrix(euler_ned_rad).T @ np.asarray(v_ned, dtype=float)
+
+
+def body_frd_to_world_ned(euler_ned_rad, v_frd) -> np.ndarray:
+    return rotation_matrix(euler_ned_rad) @ np.asarray(v_frd, dtype=float)
+
+
+def geodetic_from_ned(home_lat_deg: float, home_lon_deg: float, position_ned_m) -> tuple[float, float]:
+    """Latitude and longitude of a local NED position, flat earth around home (metres to ~km)."""
+    n, e = float(position_ned_m[0]), float(position_ned_m[1])
+    lat = home_lat_deg + math.degrees(n / EARTH_RADIUS_M)
+    lon = home_lon_deg + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(home_lat_deg))))
+    return lat, lon
