@@ -14,6 +14,7 @@ control:
   prestream_s: 1.0                 # setpoints streamed before asking for OFFBOARD
   end_action: land                 # land (wait until landed and disarmed) or hold
   end_timeout_s: 60.0
+  max_start_offset_m: 1.0          # refuse a mission whose start is farther than this from the vehicle
 preflight:
   unsafe_params: warn              # warn or refuse when COM_OBL_RC_ACT / COM_OF_LOSS_T are unsafe without RC
   connect_timeout_s: 15.0
@@ -21,7 +22,8 @@ guard:
   stale_state_s: 0.3
   hover_timeout_s: 2.0
   fallback: land                   # land or hold after hover_timeout_s of faults, on geofence breach, on SIGTERM
-  geofence: {north_min_m: -50.0, north_max_m: 50.0, east_min_m: -50.0, east_max_m: 50.0, down_min_m: -40.0, down_max_m: 1.0}
+  geofence: {north_min_m: -50.0, north_max_m: 50.0, east_min_m: -50.0, east_max_m: 50.0, up_min_m: -1.0, up_max_m: 40.0}
+  geofence_margin_m: 0.5           # how far outside the fence (this box and the mission's) is a breach
 logging:
   dir: runs                        # one folder per run: flight.tlog, samples.csv/.npz, plots, summary.json
   plots: true

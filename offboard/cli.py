@@ -205,7 +205,8 @@ def _cmd_mission_run(args) -> int:
                 sim.__enter__()
                 cfg = cfg.with_(connect=sim.connect_url)
             summary = fly(cfg, ctrl, params, mission.trajectory(), mission.duration_s, mission.name,
-                          progress=progress, stop_flag=stop)
+                          progress=progress, stop_flag=stop, geofence=mission.geofence,
+                          start_ned_m=mission.start_ned_m)
     except ConfigError as exc:
         print(f"offboard: {exc}", file=sys.stderr)
         return 2

@@ -49,6 +49,7 @@ class DaemonConfig:
     prestream_s: float = 1.0
     end_action: str = "land"
     end_timeout_s: float = 60.0
+    max_start_offset_m: float = 1.0
     unsafe_params: str = "warn"
     connect_timeout_s: float = 15.0
     log_dir: str = "runs"
@@ -83,6 +84,7 @@ class DaemonConfig:
             prestream_s=ct.float("prestream_s", 1.0, lo=0.5, hi=10.0),
             end_action=ct.str("end_action", "land", choices=("land", "hold")),
             end_timeout_s=ct.float("end_timeout_s", 60.0, lo=1.0),
+            max_start_offset_m=ct.float("max_start_offset_m", 1.0, lo=0.0),
             unsafe_params=pf.str("unsafe_params", "warn", choices=("warn", "refuse")),
             connect_timeout_s=pf.float("connect_timeout_s", 15.0, lo=0.5),
             log_dir=lg.str("dir", "runs"),
@@ -128,7 +130,7 @@ class Flight:
 
     def __init__(self, link: VehicleLink, params: VehicleParams, ctrl: ControllerConfig, cfg: DaemonConfig,
                  trajectory, duration_s: float, name: str, runlog: RunLog, segment_at=None,
-                 progress=None, stop_flag=None):
+                 progress=None, stop_flag=None, geofence=None, start_ned_m=None):
         self.link = link
         self.params = params
         self.ctrl = ctrl
@@ -143,7 +145,8 @@ class Flight:
         self.reference = tabulate(trajectory, params, ctrl.reference, span, dt_s=ctrl.sample_time_s / 20.0)
         self.mpc = MPC(params, ctrl, self.reference)
         self.mpc.warm_up()
-        self.guard = Guard(cfg.guard, params)
+        self.guard = Guard(cfg.guard, params, geofence)
+        self.start_ned_m = None if start_ned_m is None else np.asarray(start_ned_m, dtype=float)
         self.stats = FlightStats()
         self._last_state_usec = -1
         self._t0_vehicle_s = None
@@ -276,6 +279,16 @@ class Flight:
         if not self.cfg.lockstep:  # a lockstep vehicle sends state after every step anyway
             link.request_interval(mavlink.MAVLINK_MSG_ID_ODOMETRY, max(50.0, 2.0 * self.cfg.rate_hz))
             link.request_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0)
+        if self.start_ned_m is not None:
+            from offboard.model import frames
+            here = frames.world_paper_to_ned(link.tel.x[0:3])
+            off = float(np.linalg.norm(here - self.start_ned_m))
+            if off > self.cfg.max_start_offset_m:
+                raise FlightAborted(f"vehicle at NED {np.round(here, 2).tolist()} is {off:.2f} m from the mission's "
+                                    f"start {np.round(self.start_ned_m, 2).tolist()} (limit "
+                                    f"{self.cfg.max_start_offset_m} m, control.max_start_offset_m)")
+        if not self.guard.fence.contains_ned(frames_ned(link.tel.x), self.cfg.guard.geofence_margin_m):
+            raise FlightAborted(f"vehicle outside the geofence before take-off ({self.guard.fence.describe()})")
         problems = []
         try:
             loss_t = link.read_param("COM_OF_LOSS_T", keep_alive=self._keep_alive)
@@ -482,6 +495,11 @@ class Flight:
         return s
 
 
+def frames_ned(x):
+    from offboard.model import frames
+    return frames.world_paper_to_ned(np.asarray(x)[0:3])
+
+
 def _delta(now: dict, before: dict) -> dict:
     return {k: v - before.get(k, 0) for k, v in now.items() if v - before.get(k, 0)}
 
@@ -504,7 +522,7 @@ def tracking_figures(data: dict, t_from_s: float = 5.0) -> dict:
 
 
 def fly(cfg: DaemonConfig, ctrl: ControllerConfig, params: VehicleParams, trajectory, duration_s: float,
-        name: str, progress=None, stop_flag=None) -> dict:
+        name: str, progress=None, stop_flag=None, geofence=None, start_ned_m=None) -> dict:
     """Open the link, fly, write the run folder; returns the summary (also in summary.json)."""
     try:
         runlog = RunLog(cfg.log_dir, name)
@@ -516,7 +534,7 @@ def fly(cfg: DaemonConfig, ctrl: ControllerConfig, params: VehicleParams, trajec
                        tlog=tlog)
     try:
         flight = Flight(link, params, ctrl, cfg, trajectory, duration_s, name, runlog, progress=progress,
-                        stop_flag=stop_flag)
+                        stop_flag=stop_flag, geofence=geofence, start_ned_m=start_ned_m)
         summary = flight.run()
     finally:
         link.close()

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.config import Section
+from offboard.geofence import Geofence
 from offboard.model import frames
 from offboard.model.mixer import u_from_wrench
 from offboard.model.params import VehicleParams
@@ -31,30 +32,18 @@ class Action(enum.Enum):
     FALLBACK = "fallback"
 
 
-@dataclass(frozen=True)
-class Geofence:
-    """A box in NED metres around home (down is negative above home)."""
-    north_min_m: float = -50.0
-    north_max_m: float = 50.0
-    east_min_m: float = -50.0
-    east_max_m: float = 50.0
-    down_min_m: float = -40.0   # highest point allowed
-    down_max_m: float = 1.0     # lowest (ground is 0)
-
-    def contains_ned(self, p_ned) -> bool:
-        n, e, d = (float(v) for v in p_ned)
-        return (self.north_min_m <= n <= self.north_max_m and self.east_min_m <= e <= self.east_max_m
-                and self.down_min_m <= d <= self.down_max_m)
-
-    @classmethod
-    def from_section(cls, s: Section) -> "Geofence":
-        g = cls(**{k: s.float(k, getattr(cls, k)) for k in
-                   ("north_min_m", "north_max_m", "east_min_m", "east_max_m", "down_min_m", "down_max_m")})
-        s.finish()
-        for lo, hi in (("north_min_m", "north_max_m"), ("east_min_m", "east_max_m"), ("down_min_m", "down_max_m")):
-            if getattr(g, lo) >= getattr(g, hi):
-                raise s.error(lo, f"must be below {hi}")
-        return g
+def geofence_from_section(s: Section) -> Geofence:
+    keys = ("north_min_m", "north_max_m", "east_min_m", "east_max_m", "up_min_m", "up_max_m")
+    vals = {}
+    for k in keys:
+        vals[k] = s.float(k) if s.has(k) else None
+    s.finish()
+    g = Geofence(**vals)
+    for lo, hi in (("north_min_m", "north_max_m"), ("east_min_m", "east_max_m"), ("up_min_m", "up_max_m")):
+        a, b = getattr(g, lo), getattr(g, hi)
+        if a is not None and b is not None and not a < b:
+            raise s.error(hi, f"must be above {lo} ({b} <= {a})")
+    return g
 
 
 @dataclass(frozen=True)
@@ -62,7 +51,8 @@ class GuardConfig:
     stale_state_s: float = 0.3      # state older than this is never used for a setpoint
     hover_timeout_s: float = 2.0    # consecutive faulty ticks tolerated with the hover command
     fallback: str = "land"          # land | hold
-    geofence: Geofence = field(default_factory=Geofence)
+    geofence: Geofence = field(default_factory=lambda: Geofence(-50.0, 50.0, -50.0, 50.0, -1.0, 40.0))
+    geofence_margin_m: float = 0.5  # the vehicle may stray this far outside before it is a breach
     level_gain_1_s: float = 4.0     # hover command: attitude -> rate / angular-acceleration gains
     rate_damping_1_s: float = 8.0
 
@@ -71,7 +61,8 @@ class GuardConfig:
         g = cls(stale_state_s=s.float("stale_state_s", 0.3, lo=0.0, lo_open=True, hi=5.0),
                 hover_timeout_s=s.float("hover_timeout_s", 2.0, lo=0.0, hi=30.0),
                 fallback=s.str("fallback", "land", choices=("land", "hold")),
-                geofence=Geofence.from_section(s.section("geofence")),
+                geofence=geofence_from_section(s.section("geofence")),
+                geofence_margin_m=s.float("geofence_margin_m", 0.5, lo=0.0),
                 level_gain_1_s=s.float("level_gain_1_s", 4.0, lo=0.0, lo_open=True),
                 rate_damping_1_s=s.float("rate_damping_1_s", 8.0, lo=0.0, lo_open=True))
         s.finish()
@@ -79,9 +70,10 @@ class GuardConfig:
 
 
 class Guard:
-    def __init__(self, config: GuardConfig, params: VehicleParams):
+    def __init__(self, config: GuardConfig, params: VehicleParams, mission_fence: Geofence | None = None):
         self.config = config
         self.params = params
+        self.fence = config.geofence if mission_fence is None else config.geofence.intersect(mission_fence)
         self.counts = {a.value: 0 for a in Action}
         self.faults: dict[str, int] = {}
         self._fault_since: float | None = None
@@ -105,10 +97,11 @@ class Guard:
         if not np.all(np.isfinite(x)):
             self._fault("non_finite_state")
             return Action.SILENT
-        if not self.config.geofence.contains_ned(frames.world_paper_to_ned(x[0:3])):
+        p_ned = frames.world_paper_to_ned(x[0:3])
+        if not self.fence.contains_ned(p_ned, self.config.geofence_margin_m):
             self._fault("geofence")
-            self.fallback_reason = "geofence breach at NED " + np.array2string(
-                frames.world_paper_to_ned(x[0:3]), precision=2)
+            self.fallback_reason = (f"geofence breach at NED {np.array2string(p_ned, precision=2)} "
+                                    f"(fence {self.fence.describe()})")
             return Action.FALLBACK
         bad = solve_failed
         if solve_failed:

@@ -180,7 +180,8 @@ class Service:
 
         try:
             f = Flight(self.link, self.params, self.ctrl, self.cfg, mission.trajectory(), mission.duration_s,
-                       mission.name, runlog, progress=progress, stop_flag=stop_flag)
+                       mission.name, runlog, progress=progress, stop_flag=stop_flag, geofence=mission.geofence,
+                       start_ned_m=mission.start_ned_m)
             summary = f.run()
         finally:
             self.link.tlog = None

@@ -38,7 +38,7 @@ def flight(tmp_path, mission, interface="actuator", rate=10.0, lockstep=True, re
                                     log_dir=str(tmp_path), plots=False, **cfg_over)
     with SimProcess(lockstep=lockstep, step_s=1.0 / rate, params=sim_params) as sim:
         s = fly(cfg.with_(connect=sim.connect_url), ctrl, params, params_m.trajectory(), params_m.duration_s,
-                params_m.name)
+                params_m.name, geofence=params_m.geofence, start_ned_m=params_m.start_ned_m)
     return s
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard.geofence import Geofence
 from offboard.control.reference import Trajectory, flatness_reference
 from offboard.model.frames import world_paper_to_ned
 from offboard.model.params import VehicleParams
@@ -37,31 +38,6 @@ class Limits:
     max_climb_m_s: float = 2.0
     max_descent_m_s: float = 1.0
     max_tilt_deg: float = 35.0
-
-
-@dataclass(frozen=True)
-class Geofence:
-    """Box in local NED-origin coordinates; ``None`` = unbounded on that side. Ground: up_min_m = 0."""
-    north_min_m: float | None = None
-    north_max_m: float | None = None
-    east_min_m: float | None = None
-    east_max_m: float | None = None
-    up_min_m: float | None = 0.0
-    up_max_m: float | None = None
-
-    def first_outside(self, position_ned_m: np.ndarray, tol_m: float = 1e-6) -> int | None:
-        """Index of the first row (north, east, down) outside the box, or None."""
-        p = np.atleast_2d(np.asarray(position_ned_m, dtype=float))
-        n, e, up = p[:, 0], p[:, 1], -p[:, 2]
-        bad = np.zeros(len(p), dtype=bool)
-        for value, lo, hi in ((n, self.north_min_m, self.north_max_m), (e, self.east_min_m, self.east_max_m),
-                              (up, self.up_min_m, self.up_max_m)):
-            if lo is not None:
-                bad |= value < lo - tol_m
-            if hi is not None:
-                bad |= value > hi + tol_m
-        idx = np.flatnonzero(bad)
-        return int(idx[0]) if len(idx) else None
 
 
 @dataclass(frozen=True)
