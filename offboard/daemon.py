@@ -450,10 +450,12 @@ class Flight:
             self.event(f"mission '{self.name}' started ({self.duration_s:.1f} s, {self.cfg.interface}, "
                        f"{self.cfg.rate_hz:g} Hz{', lockstep' if self.cfg.lockstep else ''})")
             m0 = time.monotonic()
+            self.rss_mb_start = _rss_mb()
             try:
                 self.track()
             finally:
                 self.mission_wall_s = time.monotonic() - m0
+                self.rss_mb_end = _rss_mb()
             self.result = "completed"
             self.event("mission completed")
         except FlightStopped as exc:
@@ -481,6 +483,8 @@ class Flight:
              "rate_hz": self.cfg.rate_hz, "lockstep": self.cfg.lockstep, "reference": self.ctrl.reference,
              "duration_s": self.duration_s, "wall_s": round(getattr(self, "wall_s", 0.0), 3),
              "mission_wall_s": round(getattr(self, "mission_wall_s", 0.0), 3),
+             "rss_mb_mission_start": getattr(self, "rss_mb_start", None),
+             "rss_mb_mission_end": getattr(self, "rss_mb_end", None),
              "ticks": st.ticks, "setpoints_sent": st.setpoints_sent, "overruns": st.overruns,
              "solves": st.solves, "solver_failures": st.solver_failures, "clipped_ticks": st.clipped,
              "bound_violations": st.bound_violations,
@@ -498,6 +502,18 @@ class Flight:
 def frames_ned(x):
     from offboard.model import frames
     return frames.world_paper_to_ned(np.asarray(x)[0:3])
+
+
+def _rss_mb() -> float | None:
+    """Resident memory of this process in MiB (Linux /proc), None elsewhere."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return round(int(line.split()[1]) / 1024.0, 2)
+    except OSError:
+        return None
+    return None
 
 
 def _delta(now: dict, before: dict) -> dict:

@@ -137,7 +137,7 @@ class _StreamTransport:
             try:
                 import serial  # pyserial
             except ImportError as exc:
-                raise LinkError("serial links need pyserial (pip install pyserial)") from exc
+                raise LinkError("serial links need pyserial (a declared dependency: reinstall the package)") from exc
             try:
                 self._fd = serial.Serial(where, baudrate=arg, timeout=0)
             except (OSError, ValueError) as exc:

@@ -1,0 +1,111 @@
+"""The vehicle link: URL parsing, peer lock in udpin mode, TCP and serial (pty) transports."""
+import os
+import socket
+import threading
+import time
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from offboard.link.connection import LinkError, VehicleLink, parse_url  # noqa: E402
+from offboard.simproc import free_udp_port  # noqa: E402
+
+
+def frame(sysid=1, compid=1, msg="heartbeat"):
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if msg == "heartbeat":
+        m = mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, 393216, 4)
+    else:
+        m = mav.statustext_encode(6, b"hello")
+    return m.pack(mav)
+
+
+def test_parse_url():
+    assert parse_url("udpin:0.0.0.0:14540") == ("udpin", "0.0.0.0", 14540)
+    assert parse_url("udpout:127.0.0.1:14580") == ("udpout", "127.0.0.1", 14580)
+    assert parse_url("tcp:localhost:5760") == ("tcp", "localhost", 5760)
+    assert parse_url("serial:/dev/ttyUSB0:57600") == ("serial", "/dev/ttyUSB0", 57600)
+    assert parse_url("/dev/ttyAMA0", baud=921600) == ("serial", "/dev/ttyAMA0", 921600)
+    for bad in ("udp:1.2.3.4:5", "udpin:14540", "tcp:host:notaport", "udpin:h:70000"):
+        with pytest.raises(LinkError, match="URL"):
+            parse_url(bad)
+
+
+def test_udpin_locks_on_the_vehicle_and_ignores_others():
+    port = free_udp_port()
+    link = VehicleLink(f"udpin:127.0.0.1:{port}")
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    intruder.bind(("127.0.0.1", 0))
+    intruder.settimeout(0.2)
+    vehicle.settimeout(1.0)
+    try:
+        intruder.sendto(frame(sysid=7), ("127.0.0.1", port))  # another system: never locks
+        link.poll(0.2)
+        assert not link.transport.locked and link.counts["foreign_system"] == 1
+        vehicle.sendto(frame(), ("127.0.0.1", port))
+        link.poll(0.5)
+        assert link.transport.locked and link.tel.mode == "OFFBOARD" and link.tel.armed is False
+        intruder.sendto(frame(), ("127.0.0.1", port))  # right sysid, wrong address
+        link.poll(0.2)
+        assert link.counts["foreign_address"] == 1 and link.counts["rx_frames"] == 1
+        link.heartbeat_if_due()
+        data, _ = vehicle.recvfrom(1000)  # our heartbeat goes to the locked vehicle ...
+        assert mavlink.MAVLink(None).decode(bytearray(data)).get_type() == "HEARTBEAT"
+        with pytest.raises(socket.timeout):
+            intruder.recvfrom(1000)  # ... and never to the intruder
+    finally:
+        link.close()
+        vehicle.close()
+        intruder.close()
+
+
+def test_tcp_link():
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    got = {}
+
+    def vehicle():
+        c, _ = srv.accept()
+        c.sendall(frame())
+        c.settimeout(2.0)
+        got["data"] = c.recv(1000)
+        c.close()
+
+    th = threading.Thread(target=vehicle)
+    th.start()
+    link = VehicleLink(f"tcp:127.0.0.1:{port}")
+    try:
+        link.wait(lambda: link.tel.heartbeat_s > -1e300, 2.0, "heartbeat over TCP")
+        link.heartbeat_if_due()
+        th.join(3.0)
+        assert mavlink.MAVLink(None).decode(bytearray(got["data"])).get_type() == "HEARTBEAT"
+    finally:
+        link.close()
+        srv.close()
+
+
+def test_serial_link_through_a_pty():
+    pytest.importorskip("serial")
+    master, slave = os.openpty()
+    name = os.ttyname(slave)
+    link = VehicleLink(f"serial:{name}:921600")
+    try:
+        os.write(master, frame() + frame(msg="statustext"))
+        link.wait(lambda: len(link.tel.statustext) == 1, 2.0, "frames over the pty")
+        assert link.tel.heartbeat_s > -1e300 and link.tel.statustext[0][2] == "hello"
+        link.heartbeat_if_due()
+        deadline = time.monotonic() + 2.0
+        buf = b""
+        while len(buf) < 12 and time.monotonic() < deadline:
+            buf += os.read(master, 1000)
+        assert mavlink.MAVLink(None).decode(bytearray(buf)).get_type() == "HEARTBEAT"
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
