@@ -35,6 +35,32 @@ SAFE_OBL_ACTIONS = {4: "Land", 5: "Hold"}  # COM_OBL_RC_ACT values that work wit
 
 
 @dataclass(frozen=True)
+class TestingConfig:
+    """Fault injection for the reliability tests. All off by default; never enable in flight."""
+    solver_nan_fraction: float = 0.0    # ticks whose MPC command is replaced by NaN
+    solver_fail_fraction: float = 0.0   # ticks whose solve is reported failed
+    stall_at_s: float | None = None     # mission time at which the loop blocks once ...
+    stall_s: float = 0.0                # ... for this long
+    seed: int = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.solver_nan_fraction > 0 or self.solver_fail_fraction > 0
+
+    @classmethod
+    def from_section(cls, s: Section) -> "TestingConfig":
+        c = cls(solver_nan_fraction=s.float("solver_nan_fraction", 0.0, lo=0.0, hi=1.0),
+                solver_fail_fraction=s.float("solver_fail_fraction", 0.0, lo=0.0, hi=1.0),
+                stall_at_s=s.float("stall_at_s", lo=0.0) if s.has("stall_at_s") else None,
+                stall_s=s.float("stall_s", 0.0, lo=0.0, hi=60.0),
+                seed=s.int("seed", 0, lo=0))
+        s.finish()
+        if c.solver_nan_fraction + c.solver_fail_fraction > 1.0:
+            raise s.error("solver_fail_fraction", "solver_nan_fraction + solver_fail_fraction must be <= 1")
+        return c
+
+
+@dataclass(frozen=True)
 class DaemonConfig:
     connect: str = "udpin:127.0.0.1:14540"
     vehicle_sysid: int = 1
@@ -55,6 +81,7 @@ class DaemonConfig:
     log_dir: str = "runs"
     plots: bool = True
     guard: GuardConfig = field(default_factory=GuardConfig)
+    testing: TestingConfig = field(default_factory=TestingConfig)
     source: str = "(defaults)"
 
     @property
@@ -90,6 +117,7 @@ class DaemonConfig:
             log_dir=lg.str("dir", "runs"),
             plots=lg.bool("plots", True),
             guard=GuardConfig.from_section(s.section("guard")),
+            testing=TestingConfig.from_section(s.section("testing")),
             source=s.source,
         )
         for sec in (lk, ct, pf, lg):
@@ -122,6 +150,9 @@ class FlightStats:
     clipped: int = 0
     bound_violations: int = 0     # setpoints sent outside [u_min, u_max] (must stay 0)
     solver_failures: int = 0
+    late_dropped: int = 0          # setpoints not sent because the state aged past stale_state_s
+    compute_ms: list = field(default_factory=list)
+    injected: dict = field(default_factory=lambda: {"non_finite": 0, "solver_failure": 0})
     events: list = field(default_factory=list)
 
 
@@ -148,8 +179,8 @@ class Flight:
         self.guard = Guard(cfg.guard, params, geofence)
         self.start_ned_m = None if start_ned_m is None else np.asarray(start_ned_m, dtype=float)
         self.stats = FlightStats()
+        self._inj_rng = np.random.default_rng(cfg.testing.seed)
         self._last_state_usec = -1
-        self._t0_vehicle_s = None
         self._next_tick = None
         self._offboard_confirmed = False
         self.result = "not started"
@@ -208,7 +239,7 @@ class Flight:
         tel = self.link.tel
         if self.cfg.lockstep and tel.x is not None:
             return tel.x, 0.0
-        age = self.link.clock() - tel.x_received_s
+        age = self.link.clock() - tel.x_received_s + tel.x_backlog_s
         return tel.x, age
 
     # ---------------------------------------------------------------- setpoints
@@ -340,13 +371,21 @@ class Flight:
     def track(self) -> None:
         link = self.link
         cfg = self.cfg
-        self._t0_vehicle_s = None
+        inj = cfg.testing
         self._next_tick = None  # the mission's own tick schedule starts now
         t0_clock = None
+        stale_since = None
+        stalled = False
         while True:
             if self.stop_flag():
                 raise FlightStopped(f"stopped by {self.stop_flag()}")
+            if inj.stall_at_s is not None and not stalled and t0_clock is not None \
+                    and self.now_s() - t0_clock >= inj.stall_at_s:
+                stalled = True
+                self.event(f"testing: control loop stalled for {inj.stall_s:.2f} s")
+                time.sleep(inj.stall_s)
             self._wait_tick()
+            tick_start = link.clock()
             if link.tel.custom_mode != px4.OFFBOARD:
                 raise FlightAborted(f"vehicle left OFFBOARD (now {link.tel.mode}); not fighting it")
             x, age = self._state()
@@ -381,7 +420,26 @@ class Flight:
                     self.stats.solver_failures += 1
                     self.event(f"MPC raised: {exc}", logging.WARNING)
                     self.mpc.reset()
+                if inj.enabled:  # fault injection for the reliability tests (testing: in config)
+                    roll = self._inj_rng.random()
+                    if roll < inj.solver_nan_fraction:
+                        u = np.full(4, np.nan)
+                        self.stats.injected["non_finite"] += 1
+                    elif roll < inj.solver_nan_fraction + inj.solver_fail_fraction:
+                        solve_failed = True
+                        self.stats.injected["solver_failure"] += 1
             action = self.guard.decide(now, age, x, u, solve_failed)
+            if action is Action.SILENT:
+                if stale_since is None:
+                    stale_since = now
+                    self.event(f"telemetry stale (age {age:.2f} s): no setpoints until it is fresh", logging.WARNING)
+            elif stale_since is not None:
+                self.event(f"telemetry fresh again after {now - stale_since:.2f} s")
+                stale_since = None
+            if action in (Action.PASS, Action.HOVER) and \
+                    link.clock() - tick_start + age > cfg.guard.stale_state_s:
+                self.stats.late_dropped += 1  # the state went stale while we computed: drop it
+                action = Action.SILENT
             if action is Action.PASS:
                 x_target = self.mpc.plan_state(t_m - self.mpc.last_solve_t_s + cfg.period_s)
                 self._send_u(u, x_target)
@@ -395,7 +453,9 @@ class Flight:
             # SILENT: nothing goes out on a stale state
             if action in (Action.PASS, Action.HOVER):
                 self._last_state_usec = link.tel.x_time_usec
-                self.stats.latency_ms.append((link.clock() - link.tel.x_received_s) * 1e3)
+                sent = link.clock()
+                self.stats.latency_ms.append((sent - link.tel.x_received_s + link.tel.x_backlog_s) * 1e3)
+                self.stats.compute_ms.append((sent - tick_start) * 1e3)
             self._log_row("mission", t_m, action, x, u, r)
             if self.progress is not None:
                 self.progress(self, t_m, x)
@@ -490,6 +550,8 @@ class Flight:
              "bound_violations": st.bound_violations,
              "solve_ms_median": _q(st.solve_ms, 50), "solve_ms_p99": _q(st.solve_ms, 99),
              "latency_ms_median": _q(st.latency_ms, 50), "latency_ms_p99": _q(st.latency_ms, 99),
+             "compute_ms_median": _q(st.compute_ms, 50), "compute_ms_p99": _q(st.compute_ms, 99),
+             "late_dropped": st.late_dropped, "injected": dict(st.injected),
              "guard": dict(self.guard.counts), "guard_faults": dict(self.guard.faults),
              "link": _delta(self.link.counts, self._counts0), "tx_by_type": _delta(self.link.tx_by_type, self._tx0),
              "rx_by_type": _delta(self.link.rx_by_type, self._rx0), "events": st.events}

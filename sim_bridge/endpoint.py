@@ -497,8 +497,10 @@ class SimBridge:
         elif cmd == mavlink.MAV_CMD_NAV_LAND:
             result = A.command_land()
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            s = self._stream_by_id.get(int(p[0])) if _finite(p[0]) and 0 <= p[0] < 1 << 24 else None
-            if s is None or not _finite(p[1]):
+            # the message id must be a whole number; HEARTBEAT stays at its rate (the link's sign of life)
+            whole = _finite(p[0]) and 0 <= p[0] < 1 << 24 and p[0] == int(p[0])
+            s = self._stream_by_id.get(int(p[0])) if whole else None
+            if s is None or not _finite(p[1]) or s.name == "HEARTBEAT":
                 result = ap.DENIED
             else:
                 result = ap.ACCEPTED

@@ -182,6 +182,9 @@ class Telemetry:
     x: np.ndarray | None = None            # paper-frame state from ODOMETRY
     x_time_usec: int = -1                  # vehicle time of x
     x_received_s: float = -math.inf       # our clock when x arrived
+    x_backlog_s: float = 0.0               # how much later than the least-delayed ODOMETRY it arrived
+    _min_delay_s: float = math.inf         # min over (our clock - vehicle time), forgetting 100 ppm
+    _min_delay_at: float = 0.0
     heartbeat_s: float = -math.inf
     custom_mode: int = 0
     base_mode: int = 0
@@ -307,6 +310,14 @@ class VehicleLink:
                     tel.x = state_from_odometry(m)
                     tel.x_time_usec = m.time_usec
                     tel.x_received_s = now
+                    # a frame that sat in a socket buffer (stall, burst) arrives late: measure it
+                    # against the least-delayed one seen (allowing 100 ppm clock drift)
+                    delay = now - m.time_usec * 1e-6
+                    floor = tel._min_delay_s + 1e-4 * (now - tel._min_delay_at)
+                    if delay <= floor:
+                        tel._min_delay_s, tel._min_delay_at = delay, now
+                        floor = delay
+                    tel.x_backlog_s = delay - floor
                 except TelemetryError as exc:
                     self.counts["bad_telemetry"] += 1
                     self.last_telemetry_error = str(exc)
