@@ -27,3 +27,8 @@ guard:
 logging:
   dir: runs                        # one folder per run: flight.tlog, samples.csv/.npz, plots, summary.json
   plots: true
+testing:                           # fault injection for the reliability tests (docs/reliability.md); keep off in flight
+  solver_nan_fraction: 0.0         # ticks whose MPC command is replaced by NaN
+  solver_fail_fraction: 0.0        # ticks whose solve is reported failed
+  stall_s: 0.0                     # with stall_at_s: the loop blocks once for this long
+  seed: 0
