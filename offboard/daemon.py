@@ -68,6 +68,8 @@ class DaemonConfig:
     source_system: int = 1
     source_component: int = 191
     baud: int = 921600
+    signing_key_file: str = ""          # MAVLink 2 signing key file ("" = off); docs/daemon.md
+    require_signed: bool = True         # with a key: drop unsigned frames but HEARTBEAT/RADIO_STATUS
     interface: str = "attitude_rate"
     rate_hz: float = 10.0
     lockstep: bool = False
@@ -104,6 +106,8 @@ class DaemonConfig:
             source_system=lk.int("source_system", 1, lo=1, hi=255),
             source_component=lk.int("source_component", 191, lo=1, hi=255),
             baud=lk.int("baud", 921600, lo=1200),
+            signing_key_file=_key_path(lk.str("signing_key_file", ""), s.source),
+            require_signed=lk.bool("require_signed", True),
             interface=ct.str("interface", "attitude_rate", choices=("attitude_rate", "actuator")),
             rate_hz=ct.float("rate_hz", 10.0, lo=2.0, hi=500.0),
             lockstep=ct.bool("lockstep", False),
@@ -131,6 +135,13 @@ class DaemonConfig:
         return cls.from_section(Section(load_yaml(path), str(path)))
 
 
+def _key_path(value: str, source: str) -> str:
+    """A relative signing key path is relative to the config file's folder."""
+    if not value or Path(value).is_absolute():
+        return value
+    return str(Path(source).parent / value)
+
+
 class FlightAborted(RuntimeError):
     pass
 
@@ -151,6 +162,7 @@ class FlightStats:
     bound_violations: int = 0     # setpoints sent outside [u_min, u_max] (must stay 0)
     solver_failures: int = 0
     late_dropped: int = 0          # setpoints not sent because the state aged past stale_state_s
+    held_after_silence: int = 0    # ticks not sent after >= COM_OF_LOSS_T of silence, until a new HEARTBEAT
     compute_ms: list = field(default_factory=list)
     injected: dict = field(default_factory=lambda: {"non_finite": 0, "solver_failure": 0})
     events: list = field(default_factory=list)
@@ -183,6 +195,8 @@ class Flight:
         self._last_state_usec = -1
         self._next_tick = None
         self._offboard_confirmed = False
+        self._loss_t = 1.0          # COM_OF_LOSS_T as read in preflight (PX4 default until then)
+        self._last_sent_s = None    # our clock at the last setpoint sent while tracking
         self.result = "not started"
         # the link may outlive this flight (service mode): report this flight's traffic only
         self._counts0 = dict(link.counts)
@@ -215,23 +229,28 @@ class Flight:
                                         f"{max(2.0, 10 * self.cfg.period_s):.1f} s")
                 link.poll(0.05)
             return
+        # Real time: ticks keep a fixed schedule (next_tick += period), but a tick may start up to
+        # half a period early when a state not yet used arrives, so that the setpoint answers the
+        # newest state at once (latency = compute time, not the phase between two clocks).
+        P = self.cfg.period_s
         now = link.clock()
         if self._next_tick is None:
             self._next_tick = now
         while True:
             link.heartbeat_if_due()
             now = link.clock()
-            wait = self._next_tick - now
-            if wait <= 0:
+            fresh = link.tel.x is not None and link.tel.x_time_usec > self._last_state_usec
+            if now >= self._next_tick or (fresh and now >= self._next_tick - 0.5 * P):
                 break
-            link.poll(min(wait, 0.05))
+            window = self._next_tick - 0.5 * P
+            link.poll(min((window if now < window else self._next_tick) - now, 0.05))
         link.poll(0.0)
         late = now - self._next_tick
-        if late > self.cfg.period_s:
+        if late > P:
             self.stats.overruns += 1
-            self._next_tick = now + self.cfg.period_s  # skip the missed ticks, keep the rate
+            self._next_tick = now + P  # skip the missed ticks, keep the rate
         else:
-            self._next_tick += self.cfg.period_s
+            self._next_tick += P
 
     def _state(self):
         """(state, age in s). In lockstep the vehicle's time stands still until we answer, so the
@@ -325,12 +344,21 @@ class Flight:
             loss_t = link.read_param("COM_OF_LOSS_T", keep_alive=self._keep_alive)
             act = int(round(link.read_param("COM_OBL_RC_ACT", keep_alive=self._keep_alive)))
             self.event(f"COM_OF_LOSS_T = {loss_t:.2f} s, COM_OBL_RC_ACT = {act}")
+            if math.isfinite(loss_t) and loss_t > 0:
+                self._loss_t = loss_t
             if act not in SAFE_OBL_ACTIONS:
                 problems.append(f"COM_OBL_RC_ACT = {act}: without RC only 4 (Land) or 5 (Hold) are safe")
             if loss_t > 2.0:
                 problems.append(f"COM_OF_LOSS_T = {loss_t:.2f} s: a lost link goes unnoticed that long")
         except LinkError as exc:
             problems.append(f"cannot read failsafe parameters: {exc}")
+        try:  # PX4's own geofence, in addition to ours; a vehicle without the parameter has none
+            gf = int(round(link.read_param("GF_ACTION", timeout_s=0.5, retries=2, keep_alive=self._keep_alive)))
+            self.event(f"GF_ACTION = {gf}")
+            if gf == 0:
+                problems.append("GF_ACTION = 0: the vehicle's own geofence takes no action")
+        except LinkError:
+            self.event("GF_ACTION not served by the vehicle: only the daemon's geofence applies")
         for p in problems:
             if self.cfg.unsafe_params == "refuse":
                 raise FlightAborted(f"preflight refused: {p}")
@@ -376,6 +404,7 @@ class Flight:
         t0_clock = None
         stale_since = None
         stalled = False
+        hold_since = None  # silence >= COM_OF_LOSS_T: the vehicle may have failed over; wait for its HEARTBEAT
         while True:
             if self.stop_flag():
                 raise FlightStopped(f"stopped by {self.stop_flag()}")
@@ -440,6 +469,24 @@ class Flight:
                     link.clock() - tick_start + age > cfg.guard.stale_state_s:
                 self.stats.late_dropped += 1  # the state went stale while we computed: drop it
                 action = Action.SILENT
+            if action in (Action.PASS, Action.HOVER) and self._last_sent_s is not None:
+                # after >= COM_OF_LOSS_T of silence (link cut, stall) the vehicle has probably failed
+                # over: send nothing until a HEARTBEAT from after that moment shows its mode (the mode
+                # check above then ends the flight, or tracking resumes in OFFBOARD)
+                silence = link.clock() - self._last_sent_s
+                if hold_since is None and silence >= self._loss_t - 0.05:
+                    hold_since = link.clock()
+                    self.event(f"no setpoint sent for {silence:.2f} s (COM_OF_LOSS_T {self._loss_t:.2f} s): "
+                               "waiting for a new HEARTBEAT before sending", logging.WARNING)
+                if hold_since is not None:
+                    if link.tel.heartbeat_s >= self._last_sent_s + self._loss_t + 0.2:
+                        hold_since = None
+                        self.event(f"HEARTBEAT shows {link.tel.mode} after the silence: resuming")
+                    elif link.clock() - hold_since > 3.0:
+                        raise FlightAborted(f"no HEARTBEAT within 3 s after {silence:.2f} s without setpoints")
+                    else:
+                        self.stats.held_after_silence += 1
+                        action = Action.SILENT
             if action is Action.PASS:
                 x_target = self.mpc.plan_state(t_m - self.mpc.last_solve_t_s + cfg.period_s)
                 self._send_u(u, x_target)
@@ -454,11 +501,24 @@ class Flight:
             if action in (Action.PASS, Action.HOVER):
                 self._last_state_usec = link.tel.x_time_usec
                 sent = link.clock()
+                self._last_sent_s = sent
                 self.stats.latency_ms.append((sent - link.tel.x_received_s + link.tel.x_backlog_s) * 1e3)
                 self.stats.compute_ms.append((sent - tick_start) * 1e3)
             self._log_row("mission", t_m, action, x, u, r)
+            self._check_logs()
             if self.progress is not None:
                 self.progress(self, t_m, x)
+
+    def _check_logs(self) -> None:
+        """Disk trouble (full, I/O error) is reported once per log as an event; control goes on."""
+        tl = self.link.tlog
+        if tl is not None and tl.errors and not getattr(self, "_tlog_alerted", False):
+            self._tlog_alerted = True
+            self.event(f"log write failed: tlog: {tl.last_error} (flight continues; counted in tlog_errors)",
+                       logging.ERROR)
+        if self.runlog.write_errors and not getattr(self, "_csv_alerted", False):
+            self._csv_alerted = True
+            self.event("log write failed: samples.csv (flight continues; counted in csv_errors)", logging.ERROR)
 
     def _log_row(self, phase, t_m, action, x, u, r) -> None:
         xr, _ = self.reference.at(t_m)
@@ -551,10 +611,11 @@ class Flight:
              "solve_ms_median": _q(st.solve_ms, 50), "solve_ms_p99": _q(st.solve_ms, 99),
              "latency_ms_median": _q(st.latency_ms, 50), "latency_ms_p99": _q(st.latency_ms, 99),
              "compute_ms_median": _q(st.compute_ms, 50), "compute_ms_p99": _q(st.compute_ms, 99),
-             "late_dropped": st.late_dropped, "injected": dict(st.injected),
+             "late_dropped": st.late_dropped, "held_after_silence": st.held_after_silence, "injected": dict(st.injected),
              "guard": dict(self.guard.counts), "guard_faults": dict(self.guard.faults),
              "link": _delta(self.link.counts, self._counts0), "tx_by_type": _delta(self.link.tx_by_type, self._tx0),
              "rx_by_type": _delta(self.link.rx_by_type, self._rx0), "events": st.events}
+        s["csv_errors"] = self.runlog.write_errors
         if self.link.tlog is not None:
             s["tlog_frames"] = self.link.tlog.frames
             s["tlog_errors"] = self.link.tlog.errors
@@ -609,7 +670,7 @@ def fly(cfg: DaemonConfig, ctrl: ControllerConfig, params: VehicleParams, trajec
     tlog = TlogWriter(runlog.tlog_path)
     link = VehicleLink(cfg.connect, vehicle_sysid=cfg.vehicle_sysid, vehicle_compid=cfg.vehicle_compid,
                        source_system=cfg.source_system, source_component=cfg.source_component, baud=cfg.baud,
-                       tlog=tlog)
+                       tlog=tlog, signing_key_file=cfg.signing_key_file, require_signed=cfg.require_signed)
     try:
         flight = Flight(link, params, ctrl, cfg, trajectory, duration_s, name, runlog, progress=progress,
                         stop_flag=stop_flag, geofence=geofence, start_ned_m=start_ned_m)
