@@ -172,7 +172,7 @@ class Flight:
     """One mission flown over one link. ``run()`` returns the summary dict."""
 
     def __init__(self, link: VehicleLink, params: VehicleParams, ctrl: ControllerConfig, cfg: DaemonConfig,
-                 trajectory, duration_s: float, name: str, runlog: RunLog, segment_at=None,
+                 trajectory, duration_s: float, name: str, runlog: RunLog,
                  progress=None, stop_flag=None, geofence=None, start_ned_m=None):
         self.link = link
         self.params = params
@@ -181,7 +181,6 @@ class Flight:
         self.name = name
         self.duration_s = float(duration_s)
         self.runlog = runlog
-        self.segment_at = segment_at
         self.progress = progress
         self.stop_flag = stop_flag or (lambda: None)
         span = self.duration_s + (ctrl.horizon + 2) * ctrl.sample_time_s
@@ -678,9 +677,7 @@ def fly(cfg: DaemonConfig, ctrl: ControllerConfig, params: VehicleParams, trajec
     finally:
         link.close()
         tlog.close()
-    runlog.close()
-    summary.update(tracking_figures(runlog.load()))
-    return runlog.finish(summary, params, plots=cfg.plots)
+    return runlog.finish(summary, params, plots=cfg.plots, figures=tracking_figures)
 
 
 class StopOnSignal:

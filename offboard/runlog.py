@@ -81,9 +81,13 @@ class RunLog:
                 out[name] = np.array([float(v) if v != "" else np.nan for v in col])
         return out
 
-    def finish(self, summary: dict, params, plots: bool = True) -> dict:
+    def finish(self, summary: dict, params, plots: bool = True, figures=None) -> dict:
+        """Close the CSV, write NPZ, plots and summary.json; ``figures(data) -> dict`` adds figures
+        computed from the samples (read back once)."""
         self.close()
         data = self.load()
+        if figures is not None:
+            summary = dict(summary, **figures(data))
         np.savez_compressed(self.dir / "samples.npz", **data)
         files = {"tlog": str(self.tlog_path), "csv": str(self.csv_path), "npz": str(self.dir / "samples.npz")}
         if plots and len(data["t_s"]) > 1:

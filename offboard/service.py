@@ -131,7 +131,8 @@ class Service:
         cfg = self.cfg
         self.link = VehicleLink(cfg.connect, vehicle_sysid=cfg.vehicle_sysid, vehicle_compid=cfg.vehicle_compid,
                                 source_system=cfg.source_system, source_component=cfg.source_component,
-                                baud=cfg.baud)
+                                baud=cfg.baud, signing_key_file=cfg.signing_key_file,
+                                require_signed=cfg.require_signed)
         th.start()
         log.info("serving %s; vehicle link %s", self.socket_path, cfg.connect)
         try:
@@ -186,9 +187,7 @@ class Service:
         finally:
             self.link.tlog = None
             tlog.close()
-        runlog.close()
-        summary.update(tracking_figures(runlog.load()))
-        summary = runlog.finish(summary, self.params, plots=self.cfg.plots)
+        summary = runlog.finish(summary, self.params, plots=self.cfg.plots, figures=tracking_figures)
         self._finished(mid, {k: summary.get(k) for k in ("mission", "result", "rmse_pos_m", "max_err_pos_m",
                                                           "run_dir", "tlog", "setpoints_sent", "overruns")})
 
