@@ -40,7 +40,9 @@ class SimProcess:
     def __enter__(self):
         out = open(self.log_path, "w") if self.log_path else subprocess.DEVNULL
         self._out = out
-        self.proc = subprocess.Popen(self.args, stdout=out, stderr=subprocess.STDOUT)
+        # its own session: a Ctrl-C (SIGINT to the terminal's process group) must reach only the
+        # daemon, which then lands the vehicle; the vehicle goes away when we close it afterwards
+        self.proc = subprocess.Popen(self.args, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         time.sleep(0.05)
         if self.proc.poll() is not None:
             raise RuntimeError(f"sim-bridge exited at start with code {self.proc.returncode}: {' '.join(self.args)}")

@@ -142,12 +142,15 @@ def test_vehicle_leaving_offboard_is_detected_and_not_fought(tmp_path):
     assert any("leaving it there" in e["text"] for e in s["events"])
 
 
-def test_sigterm_mid_flight_lands_and_leaves_a_readable_tlog(tmp_path):
-    env = dict(os.environ)
+@pytest.mark.parametrize("sig,group", [("SIGTERM", False), ("SIGINT", True)])
+def test_signal_mid_flight_lands_and_leaves_a_readable_tlog(tmp_path, sig, group):
+    """SIGTERM to the daemon, or Ctrl-C (SIGINT to the whole process group, the --sim vehicle
+    included): the daemon lands the vehicle, which must still be there to answer, and exits 0."""
     p = subprocess.Popen([sys.executable, "-m", "offboard.cli", "mission", "run",
                           str(MISSIONS / "takeoff_hover_land.yaml"), "--sim", "--lockstep", "--rate", "10",
                           "--log-dir", str(tmp_path), "--json"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                         start_new_session=True)
     # lockstep is fast: wait for the run folder's CSV to show the mission under way
     deadline = time.monotonic() + 60
     csv = None
@@ -158,12 +161,17 @@ def test_sigterm_mid_flight_lands_and_leaves_a_readable_tlog(tmp_path):
             break
         time.sleep(0.02)
     assert csv is not None, "flight did not start"
-    p.send_signal(signal.SIGTERM)
+    signum = getattr(signal, sig)
+    if group:
+        os.killpg(p.pid, signum)
+    else:
+        p.send_signal(signum)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 0, err
     s = json.loads(out)
-    assert s["result"] == "stopped by SIGTERM"
-    assert any("DO_SET_MODE AUTO.LAND: ACCEPTED" in e["text"] for e in s["events"])
+    assert s["result"] == f"stopped by {sig}"
+    texts = [e["text"] for e in s["events"]]
+    assert "DO_SET_MODE AUTO.LAND: ACCEPTED" in texts and "landed and disarmed" in texts
     counts = read_tlog(s["tlog"])
     assert s["interface"] == "attitude_rate"  # config/daemon.yaml's default
     assert counts["SET_ATTITUDE_TARGET"] == s["setpoints_sent"] > 0
