@@ -6,6 +6,9 @@ link:
   source_system: 1                 # our frames: same system as the vehicle, onboard-computer component
   source_component: 191
   baud: 921600                     # serial links only
+  signing_key_file: ""             # MAVLink 2 signing key (32 raw bytes or 64 hex, mode 0600); "" = off.
+                                   # Relative to this file's folder. docs/daemon.md "MAVLink 2 signing"
+  require_signed: true             # with a key: drop unsigned incoming frames except HEARTBEAT/RADIO_STATUS
 control:
   interface: attitude_rate         # attitude_rate (PX4 v1.14+: body rates FRD + thrust) or actuator (paper's direct inputs)
   rate_hz: 10.0                    # control loop (the paper: 10 Hz = 1/T); up to 100+ Hz

@@ -83,3 +83,11 @@ lockstep:                     # see docs/sim-bridge.md "Lockstep protocol"
   idle_after_s: 1.0           # wall s without setpoint/advance (after the first one) -> advance in
                               # real time until the next; 0 = time stays frozen when idle
   idle_heartbeat_s: 1.0       # wall period of HEARTBEAT re-sent while time is frozen
+
+signing:                      # MAVLink 2 signing, see docs/sim-bridge.md "MAVLink 2 signing"
+  key_file: ""                # key file (32 raw bytes or 64 hex chars, mode 0600), relative to this
+                              # file's folder; "" = signing off. The key itself never goes here.
+  require: true               # with a key: unsigned/badly signed frames are dropped and counted
+                              # (HEARTBEAT and RADIO_STATUS may come unsigned); everything we send is signed
+  future_window_s: 60.0       # refuse time stamps more than this ahead of our clock (and new
+                              # streams starting more than this behind it)

@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--idle-after", type=float, help="lockstep: wall s of silence before time runs in real time (0 = frozen)")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="set an autopilot parameter at boot (e.g. COM_OBL_RC_ACT=4); repeatable")
+    ap.add_argument("--signing-key", metavar="FILE",
+                    help="MAVLink 2 signing key file (overrides signing.key_file; docs/sim-bridge.md)")
     ap.add_argument("--log-level", default="INFO")
     return ap
 
@@ -59,7 +61,10 @@ def config_from_args(args) -> SimConfig:
         ls = replace(ls, step_s=args.lockstep_step)
     if args.idle_after is not None:
         ls = replace(ls, idle_after_s=args.idle_after)
-    return cfg.with_changes(link=lk, physics=ph, lockstep=ls)
+    sg = cfg.signing
+    if args.signing_key is not None:
+        sg = replace(sg, key_file=args.signing_key)
+    return cfg.with_changes(link=lk, physics=ph, lockstep=ls, signing=sg)
 
 
 def main(argv=None) -> int:
@@ -83,8 +88,12 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    from offboard.link.signing import SigningError
     try:
         bridge = SimBridge(cfg)
+    except SigningError as exc:
+        print(f"sim-bridge: {exc}", file=sys.stderr)
+        return 2
     except OSError as exc:
         print(f"sim-bridge: {exc}", file=sys.stderr)
         return 1

@@ -98,6 +98,13 @@ class LockstepConfig:
 
 
 @dataclass(frozen=True)
+class SigningConfig:
+    key_file: str = ""              # MAVLink 2 signing key file; "" = signing off (docs/sim-bridge.md)
+    require: bool = True            # with a key: drop unsigned frames except HEARTBEAT/RADIO_STATUS
+    future_window_s: float = 60.0   # refuse signing time stamps further ahead of our clock than this
+
+
+@dataclass(frozen=True)
 class SimConfig:
     vehicle: VehicleParams
     link: LinkConfig = field(default_factory=LinkConfig)
@@ -110,6 +117,7 @@ class SimConfig:
     gains: GainsConfig = field(default_factory=GainsConfig)
     streams_hz: dict = field(default_factory=dict)
     lockstep: LockstepConfig = field(default_factory=LockstepConfig)
+    signing: SigningConfig = field(default_factory=SigningConfig)
     source: str = "(defaults)"
 
     @property
@@ -230,9 +238,18 @@ class SimConfig:
                                   idle_after_s=s.float("idle_after_s", 1.0, lo=0.0),
                                   idle_heartbeat_s=s.float("idle_heartbeat_s", 1.0, lo=0.0, lo_open=True))
         s.finish()
+
+        s = root.section("signing")
+        key_file = s.str("key_file", "")
+        if key_file and not Path(key_file).is_absolute():
+            key_file = str(path.parent / key_file)
+        signing = SigningConfig(key_file=key_file, require=s.bool("require", True),
+                                future_window_s=s.float("future_window_s", 60.0, lo=1.0, hi=3600.0))
+        s.finish()
         root.finish()
         cfg = cls(vehicle=vehicle, link=link, physics=physics, home=home, battery=battery, px4_params=px4,
-                  gains=gains, streams_hz=streams, lockstep=lockstep, source=src)
+                  gains=gains, streams_hz=streams, lockstep=lockstep, signing=signing,
+                  source=src)
         cfg.validate()
         return cfg
 

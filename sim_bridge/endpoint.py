@@ -5,6 +5,11 @@ Shaped like PX4's mavlink module: one ``handle_<message>`` per message (target c
 fields -> finiteness/range -> apply only in the right mode), and one ``Stream`` per outgoing
 message with its rate and ``update(now_s)``. Sim time (= vehicle boot time) is ``t_s``; the wall
 clock is injected (``clock``) and used only for pacing.
+
+Signing (``cfg.signing.key_file``): every frame sent is signed; each link parses with a key-less
+parser and every frame is checked by ``offboard.link.signing`` before its handler runs. When
+required, unsigned frames other than HEARTBEAT/RADIO_STATUS and all badly signed, replayed or
+future-stamped frames are dropped, counted (``signing_<reason>`` in ``stats``) and never acted on.
 """
 from __future__ import annotations
 
@@ -19,6 +24,7 @@ from collections import Counter
 
 import numpy as np
 
+from offboard.link import signing as sg
 from offboard.model import frames, mixer
 from sim_bridge import autopilot as ap
 from sim_bridge.autopilot import Autopilot, Mode, Setpoint
@@ -100,11 +106,21 @@ class Link:
         self.port = self.sock.getsockname()[1]
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self.rx = self.mav  # parser (a separate, key-less one when signing)
+        self.signing: sg.Signing | None = None
         self.sent = 0
         self.send_errors = 0
 
+    def enable_signing(self, signing: sg.Signing, link_id: int) -> None:
+        """Sign everything sent (as ``link_id``); parse with a parser that has no key, so that
+        pymavlink's own signature state machine never runs (offboard/link/signing.py)."""
+        self.rx = mavlink.MAVLink(None, srcSystem=self.mav.srcSystem, srcComponent=self.mav.srcComponent)
+        self.rx.robust_parsing = True
+        signing.attach(self.mav, link_id)
+        self.signing = signing
+
     def send(self, msg) -> None:
-        buf = msg.pack(self.mav)
+        buf = msg.pack(self.mav) if self.signing is None else self.signing.pack(msg, self.mav)
         try:
             self.sock.sendto(buf, self.target)
             self.sent += 1
@@ -140,12 +156,20 @@ class SimBridge:
         self._u_cmd = np.zeros(4)
         lc = cfg.link
         self.links: list[Link] = []
+        self.signing = None
+        self._signing_text_s = -math.inf
+        if cfg.signing.key_file:  # SigningError names the file
+            self.signing = sg.Signing(cfg.signing.key_file, "sim-bridge", require=cfg.signing.require,
+                                      future_window_s=cfg.signing.future_window_s)
         try:
             self.links.append(Link("offboard", lc.bind_host, lc.listen_port, (lc.target_host, lc.target_port),
                                    lc.system_id, lc.component_id))
             if lc.gcs_enabled:
                 self.links.append(Link("gcs", lc.bind_host, lc.gcs_listen_port, (lc.target_host, lc.gcs_target_port),
                                        lc.system_id, lc.component_id))
+            if self.signing is not None:
+                for i, link in enumerate(self.links):
+                    link.enable_signing(self.signing, link_id=i)
         except OSError:
             self.close()
             raise
@@ -173,6 +197,10 @@ class SimBridge:
                  f"lockstep {cfg.lockstep.step_s} s per setpoint" if cfg.lockstep.enabled else "real time",
                  cfg.physics.rate_hz, ", ".join(f"{k.name} listen {lc.bind_host}:{k.port} -> {k.target[0]}:{k.target[1]}"
                                                 for k in self.links))
+        if self.signing is not None:
+            log.info("MAVLink 2 signing on (key file %s, state %s): %s", cfg.signing.key_file,
+                     self.signing.state_file, "unsigned commands refused" if cfg.signing.require
+                     else "unsigned frames accepted")
 
     def _warm_up(self) -> None:
         """Compile/load the numba kernels before pacing starts (on a throw-away vehicle)."""
@@ -194,6 +222,9 @@ class SimBridge:
         for link in self.links:
             link.close()
         self.links = []
+        if self.signing is not None:
+            self.signing.close()  # persists the last time stamps (frames of this run stay refused)
+            self.signing = None
 
     @property
     def t_s(self) -> float:
@@ -322,9 +353,9 @@ class SimBridge:
     def receive(self, link: Link, data: bytes) -> None:
         """Parse one datagram and dispatch every frame to its handler."""
         self.stats["datagrams"] += 1
-        _reset_parser(link.mav)  # UDP: frames never span datagrams, so a truncated one ends here
+        _reset_parser(link.rx)  # UDP: frames never span datagrams, so a truncated one ends here
         try:
-            msgs = link.mav.parse_buffer(data) or []
+            msgs = link.rx.parse_buffer(data) or []
         except Exception as exc:  # malformed input must never stop the vehicle: count, log, go on
             self.stats["parse_errors"] += 1
             if self.stats["parse_errors"] <= 5:
@@ -334,6 +365,8 @@ class SimBridge:
             mid = m.get_msgId()
             if mid < 0:
                 self.stats["bad_data"] += 1
+                continue
+            if self.signing is not None and not self._signed_ok(link, m):
                 continue
             self.stats["frames"] += 1
             h = self._handlers.get(mid)
@@ -345,6 +378,23 @@ class SimBridge:
             except Exception:  # a handler bug: loud, counted, the vehicle keeps flying
                 self.stats["handler_errors"] += 1
                 log.exception("handler for %s failed (error #%d)", m.get_type(), self.stats["handler_errors"])
+
+    def _signed_ok(self, link: Link, m) -> bool:
+        """Signing gate: True lets the frame through; a drop is counted and reported (rate-limited)."""
+        outcome = self.signing.admit(m.get_msgbuf())
+        self.stats["signing_" + outcome] += 1
+        if outcome in (sg.ACCEPTED, sg.ACCEPTED_UNSIGNED):
+            return True
+        self.stats["signing_dropped"] += 1
+        n = self.stats["signing_dropped"]
+        if n <= 3 or n % 1000 == 0:
+            log.warning("link %s: %s %s from %d/%d dropped (%d dropped so far)", link.name, outcome, m.get_type(),
+                        m.get_srcSystem(), m.get_srcComponent(), n)
+        now = self.clock()
+        if now - self._signing_text_s >= 10.0:
+            self._signing_text_s = now
+            self.statustext(4, f"Signing: {n} frames refused (last: {outcome})")
+        return False
 
     # ------------------------------------------------------------------ receivers
     def _for_us(self, target_system: int, target_component: int) -> bool:

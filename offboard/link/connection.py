@@ -6,6 +6,11 @@ bare device path (baud from ``baud``). MAVLink 2 from the first frame (MAVLINK20
 pymavlink is imported). Only frames from the locked vehicle (sysid, compid and address) are used;
 everything else is counted and dropped. Nothing here blocks except ``poll``/the wait helpers, which
 take a timeout; all time comes from the injected ``clock``.
+
+Signing (optional, ``signing_key_file``): every outgoing frame is signed; incoming frames are parsed
+by a key-less parser and checked by ``offboard.link.signing`` (not by pymavlink's own state machine);
+with ``require_signed`` unsigned frames other than HEARTBEAT/RADIO_STATUS are dropped. Every drop
+is counted as ``signing_<reason>`` in ``counts``.
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from offboard.link import px4  # noqa: E402
+from offboard.link import signing as sg  # noqa: E402
 from offboard.link.telemetry import TelemetryError, state_from_odometry  # noqa: E402
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
@@ -205,14 +211,29 @@ class Telemetry:
 class VehicleLink:
     def __init__(self, url: str, *, vehicle_sysid: int = 1, vehicle_compid: int = 1, source_system: int = 1,
                  source_component: int = MAV_COMP_ID_ONBOARD_COMPUTER, baud: int = 921600, tlog=None,
-                 clock=time.monotonic, heartbeat_period_s: float = 1.0):
+                 clock=time.monotonic, heartbeat_period_s: float = 1.0, signing_key_file: str = "",
+                 require_signed: bool = True, signing_future_window_s: float = 60.0):
         self.url = url
         kind, where, arg = parse_url(url, baud)
-        self.transport = _UdpTransport(kind, where, arg) if kind.startswith("udp") else _StreamTransport(kind, where, arg)
+        # the key file is checked before any socket is opened (SigningError names the file)
+        self.signing = (sg.Signing(signing_key_file, "offboard", require=require_signed,
+                                   future_window_s=signing_future_window_s) if signing_key_file else None)
+        try:
+            self.transport = (_UdpTransport(kind, where, arg) if kind.startswith("udp")
+                              else _StreamTransport(kind, where, arg))
+        except BaseException:
+            if self.signing is not None:
+                self.signing.close()
+            raise
         self.vehicle_sysid = vehicle_sysid
         self.vehicle_compid = vehicle_compid
         self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
+        self._rx = self.mav  # parser
+        if self.signing is not None:
+            self.signing.attach(self.mav, link_id=0)  # self.mav encodes and signs ...
+            self._rx = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+            self._rx.robust_parsing = True  # ... a key-less parser leaves signature checks to us
         self.tlog = tlog
         self.clock = clock
         self.tel = Telemetry()
@@ -228,7 +249,11 @@ class VehicleLink:
 
     # ---------------------------------------------------------------- lifecycle
     def close(self) -> None:
-        self.transport.close()
+        try:
+            self.transport.close()
+        finally:
+            if self.signing is not None:
+                self.signing.close()  # persists the last time stamps
 
     def __enter__(self):
         return self
@@ -238,7 +263,7 @@ class VehicleLink:
 
     # ---------------------------------------------------------------- sending
     def send(self, msg) -> bool:
-        buf = msg.pack(self.mav)
+        buf = msg.pack(self.mav) if self.signing is None else self.signing.pack(msg, self.mav)
         ok = self.transport.send(buf)
         if ok:
             self.counts["tx_frames"] += 1
@@ -271,7 +296,7 @@ class VehicleLink:
                 self.counts["foreign_address"] += 1
                 continue
             try:
-                msgs = self.mav.parse_buffer(data) or []
+                msgs = self._rx.parse_buffer(data) or []
             except Exception:  # robust parsing should not raise; count it if it does
                 self.counts["bad_data"] += 1
                 continue
@@ -284,11 +309,22 @@ class VehicleLink:
         if t == "BAD_DATA" or t.startswith("UNKNOWN"):
             self.counts["bad_data"] += 1
             return 0
+        outcome = None
+        if self.signing is not None:
+            outcome = self.signing.admit(m.get_msgbuf())
+            if outcome not in (sg.ACCEPTED, sg.ACCEPTED_UNSIGNED):
+                key = "signing_" + outcome
+                self.counts[key] = self.counts.get(key, 0) + 1
+                return 0
         if (m.get_srcSystem(), m.get_srcComponent()) != (self.vehicle_sysid, self.vehicle_compid):
             self.counts["foreign_system"] += 1
             return 0
         if not self.transport.locked:
             if t != "HEARTBEAT":
+                return 0
+            if outcome == sg.ACCEPTED_UNSIGNED and self.signing.require:
+                # an unsigned HEARTBEAT is let through, but must not choose where our commands go
+                self.counts["signing_unsigned_peer_lock"] = self.counts.get("signing_unsigned_peer_lock", 0) + 1
                 return 0
             self.transport.lock(addr)
         self.counts["rx_frames"] += 1
