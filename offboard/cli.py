@@ -104,8 +104,13 @@ def _cmd_service(args) -> int:
     except ConfigError as exc:
         print(f"offboard: {exc}", file=sys.stderr)
         return 2
+    from offboard.link.connection import LinkError
+    from offboard.link.signing import SigningError
     try:
         return Service(cfg, ctrl, params, args.socket).run()
+    except (LinkError, SigningError) as exc:
+        print(f"offboard: {cfg.source}: link: {exc}", file=sys.stderr)
+        return 2
     except RuntimeError as exc:
         print(f"offboard: {exc}", file=sys.stderr)
         return 1

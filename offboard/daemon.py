@@ -661,15 +661,24 @@ def tracking_figures(data: dict, t_from_s: float = 5.0) -> dict:
 
 def fly(cfg: DaemonConfig, ctrl: ControllerConfig, params: VehicleParams, trajectory, duration_s: float,
         name: str, progress=None, stop_flag=None, geofence=None, start_ned_m=None) -> dict:
-    """Open the link, fly, write the run folder; returns the summary (also in summary.json)."""
+    """Open the link, fly, write the run folder; returns the summary (also in summary.json).
+    A bad URL, an unusable key file or an unwritable log folder is a ConfigError naming the key."""
+    from offboard.link.signing import SigningError
+    try:
+        link = VehicleLink(cfg.connect, vehicle_sysid=cfg.vehicle_sysid, vehicle_compid=cfg.vehicle_compid,
+                           source_system=cfg.source_system, source_component=cfg.source_component, baud=cfg.baud,
+                           signing_key_file=cfg.signing_key_file, require_signed=cfg.require_signed)
+    except LinkError as exc:
+        raise ConfigError(cfg.source, "link.connect", str(exc)) from exc
+    except SigningError as exc:
+        raise ConfigError(cfg.source, "link.signing_key_file", str(exc)) from exc
     try:
         runlog = RunLog(cfg.log_dir, name)
     except OSError as exc:
+        link.close()
         raise ConfigError(cfg.source, "logging.dir", str(exc)) from exc
     tlog = TlogWriter(runlog.tlog_path)
-    link = VehicleLink(cfg.connect, vehicle_sysid=cfg.vehicle_sysid, vehicle_compid=cfg.vehicle_compid,
-                       source_system=cfg.source_system, source_component=cfg.source_component, baud=cfg.baud,
-                       tlog=tlog, signing_key_file=cfg.signing_key_file, require_signed=cfg.require_signed)
+    link.tlog = tlog
     try:
         flight = Flight(link, params, ctrl, cfg, trajectory, duration_s, name, runlog, progress=progress,
                         stop_flag=stop_flag, geofence=geofence, start_ned_m=start_ned_m)

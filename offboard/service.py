@@ -126,13 +126,18 @@ class Service:
 
     # ---------------------------------------------------------------- main loop
     def run(self) -> int:
-        srv = self._open_socket()
-        th = threading.Thread(target=self._serve_socket, args=(srv,), name="control-socket", daemon=True)
         cfg = self.cfg
+        # the link first: a bad URL or key file fails before the socket exists
         self.link = VehicleLink(cfg.connect, vehicle_sysid=cfg.vehicle_sysid, vehicle_compid=cfg.vehicle_compid,
                                 source_system=cfg.source_system, source_component=cfg.source_component,
                                 baud=cfg.baud, signing_key_file=cfg.signing_key_file,
                                 require_signed=cfg.require_signed)
+        try:
+            srv = self._open_socket()
+        except Exception:
+            self.link.close()
+            raise
+        th = threading.Thread(target=self._serve_socket, args=(srv,), name="control-socket", daemon=True)
         th.start()
         log.info("serving %s; vehicle link %s", self.socket_path, cfg.connect)
         try:
