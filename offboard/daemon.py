@@ -191,6 +191,7 @@ class Flight:
         self.start_ned_m = None if start_ned_m is None else np.asarray(start_ned_m, dtype=float)
         self.stats = FlightStats()
         self._inj_rng = np.random.default_rng(cfg.testing.seed)
+        self._last_keep_alive = -math.inf
         self._last_state_usec = -1
         self._next_tick = None
         self._offboard_confirmed = False
@@ -307,11 +308,12 @@ class Flight:
 
     def _keep_alive(self) -> None:
         """Called while waiting for ACKs: keep the setpoint stream at its rate (new state only)."""
-        if self.cfg.lockstep:
-            if self.link.tel.x_time_usec > self._last_state_usec:
+        now = self.link.clock()
+        if self.cfg.lockstep:  # each setpoint advances the vehicle: pace them to the wall clock here
+            if self.link.tel.x_time_usec > self._last_state_usec and now - self._last_keep_alive >= self.cfg.period_s:
+                self._last_keep_alive = now
                 self._idle_setpoint()
             return
-        now = self.link.clock()
         if self._next_tick is None or now >= self._next_tick:
             self._next_tick = now + self.cfg.period_s
             self._idle_setpoint()
