@@ -59,13 +59,16 @@ class RunLog:
 
     def close(self) -> None:
         if self._csv_file is not None:
+            f, self._csv_file = self._csv_file, None
             try:
-                self._csv_file.flush()
-                os.fsync(self._csv_file.fileno())
+                f.flush()
+                os.fsync(f.fileno())
             except OSError:
                 self.write_errors += 1
-            self._csv_file.close()
-            self._csv_file = None
+            try:
+                f.close()  # flushes what is left again: on a full disk that fails too
+            except OSError:
+                self.write_errors += 1
 
     def load(self) -> dict:
         with open(self.csv_path) as f:

@@ -45,12 +45,15 @@ class TlogWriter:
     def close(self) -> None:
         if self._f is None:
             return
+        f, self._f = self._f, None
         try:
-            self._f.flush()
-            os.fsync(self._f.fileno())
+            f.flush()
+            os.fsync(f.fileno())
         except OSError as exc:
             self.errors += 1
             self.last_error = f"{self.path}: {exc.strerror or exc}"
-        finally:
-            self._f.close()
-            self._f = None
+        try:
+            f.close()  # flushes what is left again: on a full disk that fails too
+        except OSError as exc:
+            self.errors += 1
+            self.last_error = f"{self.path}: {exc.strerror or exc}"
