@@ -244,7 +244,7 @@ class _Progress:
         _, seg = self.mission.segment_at(t_m)
         xr, _ = flight.reference.at(t_m)
         err = float(np.linalg.norm(x[:3] - xr[0, :3])) if x is not None else float("nan")
-        solve = flight.stats.solve_ms[-1] if flight.stats.solve_ms else float("nan")
+        solve = flight.stats.last_solve_ms
         sys.stderr.write(f"\r{seg[:24]:<24} t {t_m:6.1f}/{self.mission.duration_s:.1f} s  "
                          f"err {err * 1e3:8.2f} mm  solve {solve:6.3f} ms ")
         sys.stderr.flush()

@@ -156,14 +156,13 @@ class FlightStats:
     setpoints_sent: int = 0
     overruns: int = 0
     solves: int = 0
-    solve_ms: list = field(default_factory=list)
-    latency_ms: list = field(default_factory=list)
+    last_solve_ms: float = math.nan   # the percentiles come from the run's CSV at the end:
+    last_latency_ms: float = math.nan  # nothing here grows with the length of a run
     clipped: int = 0
     bound_violations: int = 0     # setpoints sent outside [u_min, u_max] (must stay 0)
     solver_failures: int = 0
     late_dropped: int = 0          # setpoints not sent because the state aged past stale_state_s
     held_after_silence: int = 0    # ticks not sent after >= COM_OF_LOSS_T of silence, until a new HEARTBEAT
-    compute_ms: list = field(default_factory=list)
     injected: dict = field(default_factory=lambda: {"non_finite": 0, "solver_failure": 0})
     events: list = field(default_factory=list)
 
@@ -438,7 +437,7 @@ class Flight:
                     u = r.u
                     if r.solve is not None:
                         self.stats.solves += 1
-                        self.stats.solve_ms.append(r.solve.solve_time_s * 1e3)
+                        self.stats.last_solve_ms = r.solve.solve_time_s * 1e3
                         solve_failed = r.solve.failed
                         if solve_failed:
                             self.stats.solver_failures += 1
@@ -499,13 +498,15 @@ class Flight:
             elif action is Action.FALLBACK:
                 raise FlightAborted(f"guard fallback: {self.guard.fallback_reason}")
             # SILENT: nothing goes out on a stale state
+            latency_ms = compute_ms = None
             if action in (Action.PASS, Action.HOVER):
                 self._last_state_usec = link.tel.x_time_usec
                 sent = link.clock()
                 self._last_sent_s = sent
-                self.stats.latency_ms.append((sent - link.tel.x_received_s + link.tel.x_backlog_s) * 1e3)
-                self.stats.compute_ms.append((sent - tick_start) * 1e3)
-            self._log_row("mission", t_m, action, x, u, r)
+                latency_ms = (sent - link.tel.x_received_s) * 1e3  # state received -> setpoint sent
+                compute_ms = (sent - tick_start) * 1e3
+                self.stats.last_latency_ms = latency_ms
+            self._log_row("mission", t_m, action, x, u, r, latency_ms, compute_ms)
             self._check_logs()
             if self.progress is not None:
                 self.progress(self, t_m, x)
@@ -521,14 +522,15 @@ class Flight:
             self._csv_alerted = True
             self.event("log write failed: samples.csv (flight continues; counted in csv_errors)", logging.ERROR)
 
-    def _log_row(self, phase, t_m, action, x, u, r) -> None:
+    def _log_row(self, phase, t_m, action, x, u, r, latency_ms=None, compute_ms=None) -> None:
         xr, _ = self.reference.at(t_m)
         xs = x if x is not None else np.full(NX, np.nan)
         solved = r is not None and r.solve is not None
         self.runlog.row([f"{self.now_s():.6f}", f"{t_m:.6f}", phase, action.value, int(solved),
                          f"{r.solve.solve_time_s * 1e3:.4f}" if solved else "",
                          r.solve.status.name if solved else "",
-                         f"{self.stats.latency_ms[-1]:.4f}" if self.stats.latency_ms else "",
+                         "" if latency_ms is None else f"{latency_ms:.4f}",
+                         "" if compute_ms is None else f"{compute_ms:.4f}",
                          f"{r.solve.max_violation:.6g}" if solved else ""]
                         + [f"{v:.9g}" for v in xs] + [f"{v:.9g}" for v in xr[0]]
                         + [f"{v:.9g}" for v in (u if u is not None else np.full(4, np.nan))]
@@ -544,7 +546,7 @@ class Flight:
             self.event(f"vehicle already in {link.tel.mode}; leaving it there")
             return
         mode = px4.LAND if action == "land" else px4.HOLD
-        keep = self._advance_keep_alive if self.cfg.lockstep else None
+        keep = self._advance_keep_alive if self.cfg.lockstep else self._handover_keep_alive
         try:
             res = link.set_mode(mode, keep_alive=keep)
             self.event(f"DO_SET_MODE {px4.mode_name(mode)}: {px4.result_name(res)}")
@@ -554,6 +556,26 @@ class Flight:
                 self.event("landed and disarmed")
         except LinkError as exc:
             self.event(f"hand-over incomplete: {exc}", logging.WARNING)
+
+    def _handover_keep_alive(self) -> None:
+        """Real time, while the hand-over DO_SET_MODE is in flight: the guard's hover command for the
+        current fresh state at the control rate, so a lost command (retried after 1 s) does not run
+        into COM_OF_LOSS_T; nothing once the vehicle has left OFFBOARD or the state is stale."""
+        link = self.link
+        if link.tel.custom_mode != px4.OFFBOARD:
+            return
+        now = link.clock()
+        if self._next_tick is not None and now < self._next_tick:
+            return
+        self._next_tick = now + self.cfg.period_s
+        x, age = self._state()
+        if x is None or age > self.cfg.guard.stale_state_s or not np.all(np.isfinite(x)):
+            return
+        self._last_state_usec = link.tel.x_time_usec
+        if self.cfg.interface == "actuator":
+            self._send_u(self.guard.hover_u(x))
+        else:
+            self._send_rates(*self.guard.hover_rates_frd(x))
 
     def _advance_keep_alive(self) -> None:
         """Lockstep without setpoints (after OFFBOARD): ask the bridge to advance its time."""
@@ -609,9 +631,6 @@ class Flight:
              "ticks": st.ticks, "setpoints_sent": st.setpoints_sent, "overruns": st.overruns,
              "solves": st.solves, "solver_failures": st.solver_failures, "clipped_ticks": st.clipped,
              "bound_violations": st.bound_violations,
-             "solve_ms_median": _q(st.solve_ms, 50), "solve_ms_p99": _q(st.solve_ms, 99),
-             "latency_ms_median": _q(st.latency_ms, 50), "latency_ms_p99": _q(st.latency_ms, 99),
-             "compute_ms_median": _q(st.compute_ms, 50), "compute_ms_p99": _q(st.compute_ms, 99),
              "late_dropped": st.late_dropped, "held_after_silence": st.held_after_silence, "injected": dict(st.injected),
              "guard": dict(self.guard.counts), "guard_faults": dict(self.guard.faults),
              "link": _delta(self.link.counts, self._counts0), "tx_by_type": _delta(self.link.tx_by_type, self._tx0),
@@ -645,20 +664,29 @@ def _delta(now: dict, before: dict) -> dict:
 
 
 def _q(values, q):
-    return round(float(np.percentile(values, q)), 4) if values else None
+    return round(float(np.percentile(values, q)), 4) if len(values) else None
 
 
 def tracking_figures(data: dict, t_from_s: float = 5.0) -> dict:
-    m = (data["phase"] == "mission") & (data["t_mission_s"] >= t_from_s - 1e-9)
+    """Summary figures from a run's samples: tracking error over mission time >= t_from_s, and the
+    medians / p99 of solve time, loop latency and compute time over every tick that used them."""
+    mission = data["phase"] == "mission"
+    m = mission & (data["t_mission_s"] >= t_from_s - 1e-9)
     x = np.stack([data[f"x{i}"] for i in range(3)], 1)
     xr = np.stack([data[f"xr{i}"] for i in range(3)], 1)
     e = np.linalg.norm(x - xr, axis=1)
     em = e[m & np.isfinite(e)]
-    all_m = (data["phase"] == "mission") & np.isfinite(e)
-    return {"rmse_pos_m": float(np.sqrt(np.mean(em ** 2))) if em.size else None,
-            "max_err_pos_m": float(e[m & np.isfinite(e)].max()) if em.size else None,
-            "max_err_pos_all_m": float(e[all_m].max()) if np.any(all_m) else None,
-            "rmse_from_s": t_from_s}
+    all_m = mission & np.isfinite(e)
+    out = {"rmse_pos_m": float(np.sqrt(np.mean(em ** 2))) if em.size else None,
+           "max_err_pos_m": float(em.max()) if em.size else None,
+           "max_err_pos_all_m": float(e[all_m].max()) if np.any(all_m) else None,
+           "rmse_from_s": t_from_s}
+    for key in ("solve_ms", "latency_ms", "compute_ms"):
+        v = data[key][mission]
+        v = v[np.isfinite(v)]
+        out[f"{key}_median"] = _q(v, 50)
+        out[f"{key}_p99"] = _q(v, 99)
+    return out
 
 
 def fly(cfg: DaemonConfig, ctrl: ControllerConfig, params: VehicleParams, trajectory, duration_s: float,

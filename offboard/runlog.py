@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 COLUMNS = (["t_s", "t_mission_s", "phase", "action", "replanned", "solve_ms", "status", "latency_ms",
-            "plan_violation"]
+            "compute_ms", "plan_violation"]
            + [f"x{i}" for i in range(12)] + [f"xr{i}" for i in range(12)]
            + [f"u{i}" for i in range(4)] + [f"u_plan{i}" for i in range(4)])
 

@@ -109,3 +109,39 @@ def test_serial_link_through_a_pty():
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_forged_future_odometry_cannot_freeze_telemetry():
+    """A CRC-valid ODOMETRY stamped far in the future from the vehicle's own address would make every
+    real frame look old; the link refuses a stamp that runs ahead of our clock (counted)."""
+    from offboard.link.telemetry import odometry_fields_from_state
+    import numpy as np
+
+    port = free_udp_port()
+    link = VehicleLink(f"udpin:127.0.0.1:{port}")
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def odom(t_usec, up_m):
+        x = np.zeros(12)
+        x[2] = up_m
+        f = odometry_fields_from_state(x)
+        p, q, v, w = f["position_ned_m"], f["q"], f["velocity_frd_m_s"], f["body_rate_frd_rad_s"]
+        return mav.odometry_encode(t_usec, 1, 12, p[0], p[1], p[2], list(q), v[0], v[1], v[2], w[0], w[1], w[2],
+                                   [float("nan")] * 21, [float("nan")] * 21, 0, 0, 100).pack(mav)
+
+    try:
+        vehicle.sendto(frame(), ("127.0.0.1", port))
+        link.poll(0.3)
+        vehicle.sendto(odom(1_000_000, 1.0), ("127.0.0.1", port))
+        link.poll(0.3)
+        assert link.tel.x[2] == 1.0
+        vehicle.sendto(odom(3_600_000_000, 50.0), ("127.0.0.1", port))  # an hour ahead
+        link.poll(0.3)
+        vehicle.sendto(odom(1_020_000, 2.0), ("127.0.0.1", port))       # the real vehicle, 20 ms on
+        link.poll(0.3)
+        assert link.tel.x[2] == 2.0 and link.counts["odometry_time_jump"] == 1
+    finally:
+        link.close()
+        vehicle.close()

@@ -237,9 +237,11 @@ class VehicleLink:
         self.tlog = tlog
         self.clock = clock
         self.tel = Telemetry()
+        self.max_time_jump_s = 0.5  # ODOMETRY time may not run ahead of our clock by more than this
         self.heartbeat_period_s = heartbeat_period_s
         self._next_heartbeat = -math.inf
         self._acks: dict[int, list] = {}
+        self._acks_wanted: set[int] = set()
         self.counts = {"rx_frames": 0, "tx_frames": 0, "tx_failed": 0, "bad_data": 0, "foreign_address": 0,
                        "foreign_system": 0, "bad_telemetry": 0, "odometry_not_newer": 0}
         self.tx_by_type: dict[str, int] = {}
@@ -341,6 +343,11 @@ class VehicleLink:
         elif t == "ODOMETRY":
             if m.time_usec <= tel.x_time_usec:
                 self.counts["odometry_not_newer"] += 1  # duplicate, reordered or time going backwards
+            elif tel.x_time_usec >= 0 and (m.time_usec - tel.x_time_usec) * 1e-6 > \
+                    (now - tel.x_received_s) + self.max_time_jump_s:
+                # vehicle time leaping ahead of ours: a forged or corrupt stamp would otherwise make
+                # every real frame look old (telemetry frozen). Not stored, counted.
+                self.counts["odometry_time_jump"] = self.counts.get("odometry_time_jump", 0) + 1
             else:
                 try:
                     tel.x = state_from_odometry(m)
@@ -360,9 +367,12 @@ class VehicleLink:
         elif t == "EXTENDED_SYS_STATE":
             tel.landed_state = m.landed_state
         elif t == "COMMAND_ACK":
-            self._acks.setdefault(m.command, []).append(m.result)
+            if m.command in self._acks_wanted:  # only commands we sent: junk cannot grow this
+                self._acks.setdefault(m.command, []).append(m.result)
+                del self._acks[m.command][:-8]
         elif t == "PARAM_VALUE":
-            tel.params[m.param_id] = (param_value(m), now)
+            if m.param_id in tel.params or len(tel.params) < 512:  # bounded against junk names
+                tel.params[m.param_id] = (param_value(m), now)
         elif t == "STATUSTEXT":
             tel.statustext.append((now, m.severity, m.text))
             del tel.statustext[:-100]
@@ -405,6 +415,7 @@ class VehicleLink:
         """COMMAND_LONG -> the MAV_RESULT of its COMMAND_ACK (resent up to ``retries`` times)."""
         p = list(params) + [0.0] * (7 - len(params))
         self._acks.pop(cmd, None)
+        self._acks_wanted.add(cmd)
         for attempt in range(retries):
             self.send(self.mav.command_long_encode(self.vehicle_sysid, self.vehicle_compid, cmd, attempt, *p))
             try:

@@ -1,0 +1,77 @@
+"""Issue 6 item 12, soak: a long looping mission flown by `offboard mission run --sim` as a
+subprocess; its RSS sampled from /proc every 2 s; at the end the tlog must hold exactly the frames
+the summary says were sent and received, per message type. Slow only (run with -m slow)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from faultproxy import MISSIONS, ROOT, read_tlog_frames, rss_kb
+
+SOAK = (MISSIONS / "soak_1h.yaml").read_text()
+
+
+def soak(tmp_path, turns: int, lockstep: bool, rate: float):
+    m = tmp_path / "soak.yaml"
+    m.write_text(SOAK.replace("turns: 425", f"turns: {turns}").replace("name: soak-1h", f"name: soak-{turns}"))
+    args = [sys.executable, "-m", "offboard.cli", "mission", "run", str(m), "--sim", "--rate", str(rate),
+            "--log-dir", str(tmp_path / "runs"), "--json"] + (["--lockstep"] if lockstep else [])
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
+    rss = []
+    t0 = time.monotonic()
+    while p.poll() is None and time.monotonic() - t0 < 2 * 3600:
+        try:
+            rss.append((round(time.monotonic() - t0, 1), rss_kb(p.pid) / 1024.0))
+        except OSError:
+            break
+        time.sleep(2.0)
+    out, _ = p.communicate(timeout=60)
+    s = json.loads(out)
+    return s, rss
+
+
+def check(s, rss):
+    assert s["result"] == "completed", s["result"]
+    assert s["bound_violations"] == 0 and s["guard"]["fallback"] == 0
+    frames = read_tlog_frames(s["tlog"])
+    assert not [m for _, m in frames if m.get_type() == "BAD_DATA"]
+    ours, theirs = {}, {}
+    for _, m in frames:
+        d = ours if (m.get_srcSystem(), m.get_srcComponent()) == (1, 191) else theirs
+        d[m.get_type()] = d.get(m.get_type(), 0) + 1
+    assert ours == s["tx_by_type"], (ours, s["tx_by_type"])
+    assert theirs == s["rx_by_type"], (theirs, s["rx_by_type"])
+    # memory flat while flying: from 25 % to 85 % of the run (the start imports and warms up, the end
+    # loads the CSV for the NPZ and plots) RSS grows by less than 5 MB
+    mid = [v for t, v in rss[len(rss) // 4:int(len(rss) * 0.85)]]
+    growth = max(mid) - mid[0] if mid else 0.0
+    print("rss curve (s, MiB):", [(t, round(v, 1)) for t, v in rss[:: max(1, len(rss) // 40)]])
+    assert growth < 5.0, rss
+    return {"wall_s": s["wall_s"], "duration_s": s["duration_s"], "ticks": s["ticks"], "overruns": s["overruns"],
+            "compute_ms_p99": s["compute_ms_p99"], "rss_mb": [rss[0], rss[len(rss) // 2], rss[-1]] if rss else None,
+            "rss_growth_2nd_half_mb": round(growth, 2), "rmse_pos_m": s["rmse_pos_m"], "tlog_frames": len(frames)}
+
+
+@pytest.mark.slow
+def test_soak_5min_lockstep(tmp_path):
+    s, rss = soak(tmp_path, 35, True, 10.0)
+    print("soak 5 min lockstep:", check(s, rss))
+
+
+@pytest.mark.slow
+def test_soak_5min_real_time_20hz(tmp_path):
+    s, rss = soak(tmp_path, 35, False, 20.0)
+    r = check(s, rss)
+    assert s["overruns"] == 0
+    print("soak 5 min real time:", r)
+
+
+@pytest.mark.slow
+def test_soak_1h_lockstep(tmp_path):
+    s, rss = soak(tmp_path, 425, True, 10.0)
+    r = check(s, rss)
+    print("soak 1 h lockstep:", r)
