@@ -536,8 +536,10 @@ class Flight:
                         + [f"{v:.9g}" for v in (u if u is not None else np.full(4, np.nan))]
                         + [f"{v:.9g}" for v in (r.u_unclipped if r is not None else np.full(4, np.nan))])
 
-    def finish(self, aborted: bool) -> None:
-        """Hand the vehicle over: Land (wait until landed and disarmed) or Hold."""
+    def finish(self, aborted: bool, stopped: bool = False) -> None:
+        """Hand the vehicle over: Land (wait until landed and disarmed) or Hold. When stopped by a
+        signal or an abort request, return once the vehicle shows the new mode: the vehicle lands
+        by itself and the process must exit promptly (within 3 s)."""
         link = self.link
         action = self.cfg.end_action if not aborted else self.cfg.guard.fallback
         if not self._offboard_confirmed:
@@ -550,7 +552,10 @@ class Flight:
         try:
             res = link.set_mode(mode, keep_alive=keep)
             self.event(f"DO_SET_MODE {px4.mode_name(mode)}: {px4.result_name(res)}")
-            if action == "land" and res == mavlink.MAV_RESULT_ACCEPTED:
+            if res == mavlink.MAV_RESULT_ACCEPTED and stopped:
+                link.wait(lambda: link.tel.custom_mode == mode, 1.5, f"HEARTBEAT showing {px4.mode_name(mode)}", keep)
+                self.event(f"vehicle in {px4.mode_name(mode)}; not waiting for touchdown (stopped)")
+            elif action == "land" and res == mavlink.MAV_RESULT_ACCEPTED:
                 link.wait(lambda: link.tel.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND and not link.tel.armed,
                           self.cfg.end_timeout_s, "landed and disarmed", keep)
                 self.event("landed and disarmed")
@@ -586,7 +591,7 @@ class Flight:
 
     def run(self) -> dict:
         wall0 = time.monotonic()
-        aborted = False
+        aborted = stopped = False
         try:
             self.preflight()
             self.take_offboard()
@@ -602,7 +607,7 @@ class Flight:
             self.result = "completed"
             self.event("mission completed")
         except FlightStopped as exc:
-            aborted = True
+            aborted = stopped = True
             self.result = str(exc)
             self.event(self.result, logging.WARNING)
         except FlightAborted as exc:
@@ -615,7 +620,7 @@ class Flight:
             self.event(self.result, logging.ERROR)
         finally:
             try:
-                self.finish(aborted)
+                self.finish(aborted, stopped)
             finally:
                 self.wall_s = time.monotonic() - wall0
         return self.summary()

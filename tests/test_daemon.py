@@ -162,16 +162,20 @@ def test_signal_mid_flight_lands_and_leaves_a_readable_tlog(tmp_path, sig, group
         time.sleep(0.02)
     assert csv is not None, "flight did not start"
     signum = getattr(signal, sig)
+    t_sig = time.monotonic()
     if group:
         os.killpg(p.pid, signum)
     else:
         p.send_signal(signum)
     out, err = p.communicate(timeout=60)
+    exit_s = time.monotonic() - t_sig
     assert p.returncode == 0, err
+    assert exit_s < 3.0, exit_s  # Land acknowledged, logs flushed and fsynced, exit 0 within 3 s
     s = json.loads(out)
     assert s["result"] == f"stopped by {sig}"
     texts = [e["text"] for e in s["events"]]
-    assert "DO_SET_MODE AUTO.LAND: ACCEPTED" in texts and "landed and disarmed" in texts
+    assert "DO_SET_MODE AUTO.LAND: ACCEPTED" in texts
+    assert "vehicle in AUTO.LAND; not waiting for touchdown (stopped)" in texts
     counts = read_tlog(s["tlog"])
     assert s["interface"] == "attitude_rate"  # config/daemon.yaml's default
     assert counts["SET_ATTITUDE_TARGET"] == s["setpoints_sent"] > 0
