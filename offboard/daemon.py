@@ -488,7 +488,8 @@ class Flight:
                         self.stats.held_after_silence += 1
                         action = Action.SILENT
             if action is Action.PASS:
-                x_target = self.mpc.plan_state(t_m - self.mpc.last_solve_t_s + cfg.period_s)
+                x_target = (self.mpc.plan_state(t_m - self.mpc.last_solve_t_s + cfg.period_s)
+                            if cfg.interface == "attitude_rate" else None)  # rates one period ahead
                 self._send_u(u, x_target)
             elif action is Action.HOVER:
                 if cfg.interface == "actuator":
