@@ -15,42 +15,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from offboard.model import frames
-from offboard.model.dynamics import JIT, f_cont, rk4_step
+from offboard.model.dynamics import rk4_step, rk4_step_drag
 from offboard.model.params import NU, NX, VehicleParams
 from sim_bridge.config import NoiseConfig, PhysicsConfig
-
-
-@njit(**JIT)
-def rk4_step_drag(x, u, prm, h, wind_paper, c_over_m, out, scratch):
-    """RK4 of Eq. (1) plus the drag acceleration c/m (v_wind - v) (same stages as ``rk4_step``)."""
-    k1 = scratch[0]
-    k2 = scratch[1]
-    k3 = scratch[2]
-    k4 = scratch[3]
-    xt = scratch[4]
-    f_cont(x, u, prm, k1)
-    for i in range(3):
-        k1[3 + i] += c_over_m * (wind_paper[i] - x[3 + i])
-    for i in range(NX):
-        xt[i] = x[i] + 0.5 * h * k1[i]
-    f_cont(xt, u, prm, k2)
-    for i in range(3):
-        k2[3 + i] += c_over_m * (wind_paper[i] - xt[3 + i])
-    for i in range(NX):
-        xt[i] = x[i] + 0.5 * h * k2[i]
-    f_cont(xt, u, prm, k3)
-    for i in range(3):
-        k3[3 + i] += c_over_m * (wind_paper[i] - xt[3 + i])
-    for i in range(NX):
-        xt[i] = x[i] + h * k3[i]
-    f_cont(xt, u, prm, k4)
-    for i in range(3):
-        k4[3 + i] += c_over_m * (wind_paper[i] - xt[3 + i])
-    for i in range(NX):
-        out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
 class Vehicle:

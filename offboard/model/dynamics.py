@@ -74,25 +74,48 @@ def f_cont(x, u, prm, out):
 
 
 @njit(**JIT)
-def rk4_step(x, u, prm, h, out, scratch):
-    """Eq. (4): out = F(x, u), classic RK4 with u held over the step. scratch: (5, 12)."""
+def rk4_step_drag(x, u, prm, h, wind_paper, c_over_m, out, scratch):
+    """Eq. (4) with an optional linear air drag c/m (v_wind - v) added to the acceleration rows
+    (the sim bridge's wind); c_over_m = 0 is exactly the paper's RK4. scratch: (5, 12)."""
     k1 = scratch[0]
     k2 = scratch[1]
     k3 = scratch[2]
     k4 = scratch[3]
     xt = scratch[4]
+    drag = c_over_m != 0.0
     f_cont(x, u, prm, k1)
+    if drag:
+        for i in range(3):
+            k1[3 + i] += c_over_m * (wind_paper[i] - x[3 + i])
     for i in range(NX):
         xt[i] = x[i] + 0.5 * h * k1[i]
     f_cont(xt, u, prm, k2)
+    if drag:
+        for i in range(3):
+            k2[3 + i] += c_over_m * (wind_paper[i] - xt[3 + i])
     for i in range(NX):
         xt[i] = x[i] + 0.5 * h * k2[i]
     f_cont(xt, u, prm, k3)
+    if drag:
+        for i in range(3):
+            k3[3 + i] += c_over_m * (wind_paper[i] - xt[3 + i])
     for i in range(NX):
         xt[i] = x[i] + h * k3[i]
     f_cont(xt, u, prm, k4)
+    if drag:
+        for i in range(3):
+            k4[3 + i] += c_over_m * (wind_paper[i] - xt[3 + i])
     for i in range(NX):
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+_NO_WIND = np.zeros(3)
+
+
+@njit(**JIT)
+def rk4_step(x, u, prm, h, out, scratch):
+    """Eq. (4): out = F(x, u), classic RK4 with u held over the step. scratch: (5, 12)."""
+    rk4_step_drag(x, u, prm, h, _NO_WIND, 0.0, out, scratch)
 
 
 @njit(**JIT)
