@@ -209,8 +209,9 @@ def test_signal_mid_flight_lands_and_leaves_a_readable_tlog(tmp_path, sig, group
 def test_real_time_loop_at_50_hz(tmp_path):
     """Real-time pacing (vehicle at wall-clock speed), 50 Hz control: on time, tracking."""
     from faultproxy import hover_mission
-    mission = hover_mission(tmp_path, hover_s=3.0)  # take off to 2 m, hover, land (the 5-min soak: -m slow)
-    s = flight(tmp_path, str(mission), interface="attitude_rate", rate=50.0, lockstep=False)
+    # take off to 2 m, hover, end in the air holding (landing: the full-mission tests; 5-min soak: -m slow)
+    mission = hover_mission(tmp_path, hover_s=3.0, land=False)
+    s = flight(tmp_path, str(mission), interface="attitude_rate", rate=50.0, lockstep=False, end_action="hold")
     assert s["result"] == "completed", s["events"]
     assert s["overruns"] <= 2  # of ~500 ticks: a scheduling hiccup on a busy 2-core machine, not a pattern
     assert s["latency_ms_p99"] < 20.0

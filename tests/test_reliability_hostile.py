@@ -38,7 +38,7 @@ def hostile_flight(tmp_path, mode, n, rate, seed, start_at_s=3.0, hover_s=None):
     before the flight, it waits for a go)."""
     send_s = n / rate
     hover_s = hover_s or (send_s + 2.5)
-    mission = hover_mission(tmp_path, hover_s=hover_s)
+    mission = hover_mission(tmp_path, hover_s=hover_s, land=False)  # ends holding in the air: suite budget
     with ProxiedSim(lockstep=False, params=SAFE) as sim:
         # the sender prepares its frames first, then is stopped until the flight is in the air
         proc = _sender(mode, sim, n, rate, seed)
@@ -53,7 +53,8 @@ def hostile_flight(tmp_path, mode, n, rate, seed, start_at_s=3.0, hover_s=None):
                 proc.stdin.flush()
 
         try:
-            s = fly_mission(sim, mission, tmp_path, progress=progress, interface="attitude_rate", rate_hz=RATE_HZ)
+            s = fly_mission(sim, mission, tmp_path, progress=progress, interface="attitude_rate", rate_hz=RATE_HZ,
+                            end_action="hold")
         finally:
             if "t0" not in st:
                 proc.kill()

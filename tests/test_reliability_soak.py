@@ -66,6 +66,7 @@ def check(s, rss):
     print("rss curve (s, MiB):", [(t, round(v, 1)) for t, v in rss[:: max(1, len(rss) // 40)]])
     assert growth < 5.0, rss
     return {"wall_s": s["wall_s"], "duration_s": s["duration_s"], "ticks": s["ticks"], "overruns": s["overruns"],
+            "tick_late_ms_max": s["tick_late_ms_max"], "latency_ms_p99": s["latency_ms_p99"],
             "compute_ms_p99": s["compute_ms_p99"], "rss_mb": [rss[0], rss[len(rss) // 2], rss[-1]] if rss else None,
             "rss_growth_2nd_half_mb": round(growth, 2), "inputs": inputs, "rmse_pos_m": s["rmse_pos_m"], "tlog_frames": len(frames)}
 
