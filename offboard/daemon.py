@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from offboard.config import ConfigError, Section, default_config_dir, load_yaml
-from offboard.control.mpc import MPC, ControllerConfig, reference_tables
-from offboard.control.reference import tabulate
+from offboard.control.mpc import MPC, ControllerConfig, tabulate_for
 from offboard.flight.checks import VehiclePreflight
 from offboard.flight.command import CommandStage, FaultInjector
 from offboard.flight.core import SENDING, DecisionCore
@@ -182,9 +181,7 @@ class Flight:
         self.progress = progress
         self.stop_flag = stop_flag or (lambda: None)
         self.clock = clock or link.clock
-        span = self.duration_s + (ctrl.horizon + 2) * ctrl.sample_time_s
-        self.reference = tabulate(trajectory, params, ctrl.reference, span, dt_s=ctrl.sample_time_s / 20.0,
-                                  tables=reference_tables(ctrl))
+        self.reference = tabulate_for(params, ctrl, trajectory, self.duration_s, extra_knots=2)
         self.mpc = MPC(params, ctrl, self.reference, interface=cfg.interface)
         self.mpc.warm_up()
         # Everything allocated so far (numba, numpy, the reference) lives for the whole flight: move it
@@ -427,9 +424,7 @@ def warm_kernels(params: VehicleParams, ctrl: ControllerConfig, interface: str) 
     open: the flight's own warm-up is then immediate, and no second of traffic goes unread and
     unlogged while the JIT works (the tlog's 'a crash loses at most the last second')."""
     from offboard.control.reference import Helix
-    span = (ctrl.horizon + 2) * ctrl.sample_time_s  # any trajectory compiles the same kernels
-    ref = tabulate(Helix(), params, ctrl.reference, span, dt_s=ctrl.sample_time_s / 20.0,
-                   tables=reference_tables(ctrl))
+    ref = tabulate_for(params, ctrl, Helix(), 0.0, extra_knots=2)  # any trajectory compiles the same kernels
     MPC(params, ctrl, ref, interface=interface).warm_up()
 
 

@@ -4,9 +4,9 @@ The row depends only on (campaign, i, j): the sampled parameters come from (seed
 seed too, and direct mode is deterministic, so the table is the same whatever the worker count or
 finishing order. Only the timing columns (``*_wall_s``) and ``attempts`` (set by the driver) vary.
 
-Per worker process, what does not depend on i is built once and kept: the missions, the
-controllers' reference tables, the compiled kernels (warm-up, timed in ``warmup_wall_s`` of the
-first flight on that worker, and excluded from ``flight_wall_s``).
+Per worker process, what does not depend on i is built once and kept: the missions and the compiled
+kernels (warm-up, timed in ``warmup_wall_s`` of the first flight on that worker, and excluded from
+``flight_wall_s``). Each flight's reference is a window computed as it flies (``_reference``).
 """
 from __future__ import annotations
 
@@ -43,19 +43,13 @@ def _mission(c: Campaign, k: int):
     return _CACHE[key]
 
 
-def _reference(c: Campaign, k: int, j: int):
-    """The controller's reference table for mission k (as Flight.__init__ tabulates it)."""
-    key = ("ref", c.digest, k, j)
-    if key not in _CACHE:
-        from offboard.control.mpc import reference_tables
-        from offboard.control.reference import tabulate
-        spec = c.controllers[j]
-        mission = _mission(c, k)
-        ctrl = spec.ctrl
-        span = mission.duration_s + (ctrl.horizon + 2) * ctrl.sample_time_s
-        _CACHE[key] = tabulate(mission.trajectory(), c.vehicle, ctrl.reference, span, dt_s=ctrl.sample_time_s / 20.0,
-                               tables=reference_tables(ctrl))
-    return _CACHE[key]
+def _reference(c: Campaign, k: int, j: int, shift_paper_m=None):
+    """Controller j's reference for mission k, translated by shift_paper_m (as Flight.__init__ builds it:
+    a window of the T/20 table, computed as the flight goes; a new one per flight)."""
+    from offboard.control.mpc import tabulate_for
+    mission = _mission(c, k)
+    return tabulate_for(c.vehicle, c.controllers[j].ctrl, mission.trajectory(), mission.duration_s, extra_knots=2,
+                        shift_paper_m=shift_paper_m)
 
 
 def _baseline_refs(c: Campaign, k: int, j: int):
@@ -69,22 +63,6 @@ def _baseline_refs(c: Campaign, k: int, j: int):
         p, v, a = mission.trajectory().derivs(t)[:3]
         _CACHE[key] = (t, np.ascontiguousarray(p), np.ascontiguousarray(v), np.ascontiguousarray(a))
     return _CACHE[key]
-
-
-def _shifted_reference(ref, shift_paper: np.ndarray):
-    """The same reference translated by shift_paper (its x_d table and/or its derivative table:
-    positions are the first three columns of both)."""
-    import copy
-    if not np.any(shift_paper):
-        return ref
-    out = copy.copy(ref)
-    if ref.xd is not None:
-        out.xd = ref.xd.copy()
-        out.xd[:, 0:3] += shift_paper
-    if ref.derivs is not None:
-        out.derivs = ref.derivs.copy()
-        out.derivs[:, 0:3] += shift_paper
-    return out
 
 
 def _shift_ned(c: Campaign, values: dict, mission) -> np.ndarray:
@@ -180,7 +158,7 @@ def fly_flight(c: Campaign, i: int, j: int, fast: bool = True, record: bool = Fa
         brefs = None
         shift_paper = np.array([shift_ned[0], -shift_ned[1], 0.0])
         if spec.type == "ilqr_mpc":
-            ref = _shifted_reference(_reference(c, k, j), shift_paper)
+            ref = _reference(c, k, j, shift_paper)
         else:
             t, p, v, a = _baseline_refs(c, k, j)
             brefs = (t, p + shift_paper, v, a)

@@ -415,11 +415,14 @@ def reference_tables(config: ControllerConfig) -> str:
     return "derivatives" if config.estimation.enabled else "states"
 
 
-def tabulate_for(params, config, traj, duration_s, extra_knots: int = 1):
-    from offboard.control.reference import tabulate
+def tabulate_for(params, config, traj, duration_s, extra_knots: int = 1, shift_paper_m=None):
+    """The reference a flight of ``duration_s`` holds: T/20 grid over the duration plus the horizon,
+    a window at a time (``reference.WindowedReference``: memory independent of the duration)."""
+    from offboard.control.reference import WindowedReference
     span = duration_s + (config.horizon + extra_knots) * config.sample_time_s
     dt = config.sample_time_s / 20.0
-    return tabulate(traj, params, config.reference, span, dt_s=dt, tables=reference_tables(config))
+    return WindowedReference(traj, params, config.reference, span, dt_s=dt, tables=reference_tables(config),
+                             horizon_s=config.horizon * config.sample_time_s, shift_paper_m=shift_paper_m)
 
 
 __all__ = ["MPC", "ControllerConfig", "StepResult", "initial_sequence", "mpc_from_config"]

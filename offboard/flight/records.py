@@ -38,7 +38,7 @@ class FlightRecorder:
         self._csv_alerted = False
 
     def row(self, phase, t_m, action, x, u, r, latency_ms=None, compute_ms=None) -> None:
-        xr, _ = self.reference.at(t_m)
+        xr = self.reference.state_at(t_m)  # a buffer the next call reuses: formatted below
         xs = x if x is not None else np.full(NX, np.nan)
         solved = r is not None and r.solve is not None
         self.runlog.row([f"{self.time_s():.6f}", f"{t_m:.6f}", phase, action.value, int(solved),
@@ -47,7 +47,7 @@ class FlightRecorder:
                          "" if latency_ms is None else f"{latency_ms:.4f}",
                          "" if compute_ms is None else f"{compute_ms:.4f}",
                          f"{r.solve.max_violation:.6g}" if solved else ""]
-                        + [f"{v:.9g}" for v in xs] + [f"{v:.9g}" for v in xr[0]]
+                        + [f"{v:.9g}" for v in xs] + [f"{v:.9g}" for v in xr]
                         + [f"{v:.9g}" for v in (u if u is not None else np.full(4, np.nan))]
                         + [f"{v:.9g}" for v in (r.u_unclipped if r is not None else np.full(4, np.nan))]
                         + self.feed.csv_cells(), t_vehicle_us=self.link.tel.x_time_usec)
