@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from offboard.geofence import Geofence
-from offboard.control.reference import Trajectory, flatness_reference
+from offboard.control.reference import Trajectory, _flat_table, derivative_table
 from offboard.model.frames import world_paper_to_ned
 from offboard.model.params import VehicleParams
 from offboard.mission.pieces import (CircleCurve, Hermite9, Hold, LemniscateCurve, Line, MinSnapSpline,
@@ -33,6 +33,7 @@ FRAMES = ("relative", "local")
 YAW_KEYS = ("yaw_deg", "face", "yaw_rate_deg_s")  # at most one per segment; none: heading held
 LIMIT_MARGIN = 0.97        # time-scaled pieces aim at 97% of a limit (sampling never overshoots it)
 CHECK_DT_S = 0.01          # validation sampling step
+CHECK_CHUNK = 20000        # validation samples evaluated at once (memory bounded)
 MIN_WAYPOINT_GAP_M = 0.05  # consecutive points closer than this are an error
 _FENCE_KEYS = {"takeoff": "up_m", "land": "up_m", "circle": "radius_m", "helix": "radius_m",
                "lemniscate": "length_m", "waypoints": "points"}  # blamed when a segment leaves the fence
@@ -540,76 +541,133 @@ def _time_scale(spline: MinSnapSpline, vmax: float, amax: float, climb: float, d
 # ----------------------------------------------------------------------------------------------
 # validation of the built trajectory
 
+def _linspace_chunks(stop: float, n: int, chunk: int | None = None):
+    """np.linspace(0, stop, n) as (first index, samples) pieces of at most ``chunk`` samples: the same
+    numbers, without holding them all (validation memory does not grow with the mission)."""
+    chunk = chunk or CHECK_CHUNK
+    step = (stop - 0.0) / (n - 1)
+    for a in range(0, n, chunk):
+        b = min(n, a + chunk)
+        tau = np.arange(a, b, dtype=float) * step + 0.0
+        if b == n:
+            tau[-1] = stop
+        yield a, tau
+
+
+class _Peak:
+    """Running maximum and where it was (the first index of the largest value), over chunks."""
+
+    def __init__(self):
+        self.value, self.index = -math.inf, -1
+
+    def add(self, values: np.ndarray, first: int) -> None:
+        k = int(np.argmax(values))
+        if values[k] > self.value:
+            self.value, self.index = float(values[k]), first + k
+
+
 def _validate(path: str, built: list[_Built], traj: MissionTrajectory, lim: Limits, fence: Geofence,
               params: VehicleParams, axes: Axes) -> None:
-    tol = 1e-6
     for b, t0 in zip(built, traj.t_starts_s):
-        n = max(65, int(math.ceil(b.piece.duration_s / CHECK_DT_S)) + 1)
-        tau = np.linspace(0.0, b.piece.duration_s, n)
+        _validate_piece(path, b, float(t0), lim, fence, axes)
+    _validate_flatness(path, built, traj, lim, params)
+
+
+def _validate_piece(path: str, b: "_Built", t0: float, lim: Limits, fence: Geofence, axes: Axes) -> None:
+    """Heading rates, speed, acceleration, climb, descent and the geofence of one piece, sampled at
+    CHECK_DT_S (at least 65 samples)."""
+    tol = 1e-6
+    n = max(65, int(math.ceil(b.piece.duration_s / CHECK_DT_S)) + 1)
+    peaks = [_Peak() for _ in range(6)]
+    for first, tau in _linspace_chunks(b.piece.duration_s, n):
         _, r, rd = b.yaw.yaw(tau)
-        for values, cap, what, unit, cap_name in ((np.abs(r), lim.max_yaw_rate_deg_s, "yaw rate", "deg/s",
-                                                   "max_yaw_rate_deg_s"),
-                                                  (np.abs(rd), lim.max_yaw_accel_deg_s2, "yaw acceleration",
-                                                   "deg/s^2", "max_yaw_accel_deg_s2")):
-            k = int(np.argmax(values))
-            if math.degrees(values[k]) > cap * (1.0 + tol) + tol:
-                raise MissionError(path, b.yaw_line, b.yaw_key,
-                                   f"infeasible {what}: {math.degrees(values[k]):.1f} {unit} at t = "
-                                   f"{t0 + tau[k]:.2f} s exceeds limits.{cap_name} = {cap:g} {unit}")
-        piece = b.piece
-        n = max(65, int(math.ceil(piece.duration_s / CHECK_DT_S)) + 1)
-        tau = np.linspace(0.0, piece.duration_s, n)
-        p, v, a, _, _ = piece.derivs(tau)
-        speed = np.linalg.norm(v, axis=1)
-        accel = np.linalg.norm(a, axis=1)
-        checks = (
-            (speed, lim.max_speed_m_s, "speed", "m/s", "limits.max_speed_m_s"),
-            (accel, lim.max_accel_m_s2, "acceleration", "m/s^2", "limits.max_accel_m_s2"),
-            (v[:, 2], lim.max_climb_m_s, "climb rate", "m/s", "limits.max_climb_m_s"),
-            (-v[:, 2], lim.max_descent_m_s, "descent rate", "m/s", "limits.max_descent_m_s"),
-        )
-        for values, cap, what, unit, cap_name in checks:
-            k = int(np.argmax(values))
-            if values[k] > cap * (1.0 + tol) + tol:
-                raise MissionError(path, b.check_line, b.check_key,
-                                   f"infeasible {what}: {values[k]:.3f} {unit} at t = {t0 + tau[k]:.2f} s "
-                                   f"exceeds {cap_name} = {cap:g} {unit}")
-        bad = fence.first_outside(_ned(p))
+        peaks[0].add(np.abs(r), first)
+        peaks[1].add(np.abs(rd), first)
+    for (values, cap, what, unit, cap_name) in ((peaks[0], lim.max_yaw_rate_deg_s, "yaw rate", "deg/s",
+                                                 "max_yaw_rate_deg_s"),
+                                                (peaks[1], lim.max_yaw_accel_deg_s2, "yaw acceleration",
+                                                 "deg/s^2", "max_yaw_accel_deg_s2")):
+        if math.degrees(values.value) > cap * (1.0 + tol) + tol:
+            raise MissionError(path, b.yaw_line, b.yaw_key,
+                               f"infeasible {what}: {math.degrees(values.value):.1f} {unit} at t = "
+                               f"{t0 + _sample(b.piece.duration_s, n, values.index):.2f} s exceeds "
+                               f"limits.{cap_name} = {cap:g} {unit}")
+    outside = None
+    for first, tau in _linspace_chunks(b.piece.duration_s, n):
+        p, v, a, _, _ = b.piece.derivs(tau)
+        peaks[2].add(np.linalg.norm(v, axis=1), first)
+        peaks[3].add(np.linalg.norm(a, axis=1), first)
+        peaks[4].add(v[:, 2], first)
+        peaks[5].add(-v[:, 2], first)
+        bad = fence.first_outside(_ned(p)) if outside is None else None
         if bad is not None:
-            q = p[bad]
-            raise MissionError(path, b.fence_line, b.fence_key,
-                               f"leaves the geofence {_fence_text(fence, axes)} at t = {t0 + tau[bad]:.2f} s "
-                               f"({axes.first[:-2]} {q[0]:.2f}, {axes.second[:-2]} {-q[1]:.2f}, up {q[2]:.2f} m)")
-    # attitude and rotor inputs of the flatness reference, over the whole mission
+            outside = (first + bad, p[bad].copy())
+    checks = (
+        (peaks[2], lim.max_speed_m_s, "speed", "m/s", "limits.max_speed_m_s"),
+        (peaks[3], lim.max_accel_m_s2, "acceleration", "m/s^2", "limits.max_accel_m_s2"),
+        (peaks[4], lim.max_climb_m_s, "climb rate", "m/s", "limits.max_climb_m_s"),
+        (peaks[5], lim.max_descent_m_s, "descent rate", "m/s", "limits.max_descent_m_s"),
+    )
+    for values, cap, what, unit, cap_name in checks:
+        if values.value > cap * (1.0 + tol) + tol:
+            raise MissionError(path, b.check_line, b.check_key,
+                               f"infeasible {what}: {values.value:.3f} {unit} at t = "
+                               f"{t0 + _sample(b.piece.duration_s, n, values.index):.2f} s "
+                               f"exceeds {cap_name} = {cap:g} {unit}")
+    if outside is not None:
+        k, q = outside
+        raise MissionError(path, b.fence_line, b.fence_key,
+                           f"leaves the geofence {_fence_text(fence, axes)} at t = "
+                           f"{t0 + _sample(b.piece.duration_s, n, k):.2f} s "
+                           f"({axes.first[:-2]} {q[0]:.2f}, {axes.second[:-2]} {-q[1]:.2f}, up {q[2]:.2f} m)")
+
+
+def _sample(stop: float, n: int, k: int) -> float:
+    """Sample k of np.linspace(0, stop, n) (as ``_linspace_chunks`` computes it)."""
+    return stop if k == n - 1 else float(np.float64(k) * ((stop - 0.0) / (n - 1)) + 0.0)
+
+
+def _validate_flatness(path: str, built: list["_Built"], traj: MissionTrajectory, lim: Limits,
+                       params: VehicleParams) -> None:
+    """Tilt and rotor inputs of the flatness reference over the whole mission, sampled at CHECK_DT_S
+    a chunk at a time (one derivative evaluation per sample serves both)."""
     n = max(2, int(math.ceil(traj.duration_s / CHECK_DT_S)) + 1)
-    t = np.linspace(0.0, traj.duration_s, n)
-    _, _, a, _, _ = traj.derivs(t)
     g = params.gravity_m_s2
-    thrust = a + np.array([0.0, 0.0, g])
-    tilt_deg = np.degrees(np.arctan2(np.linalg.norm(thrust[:, :2], axis=1), thrust[:, 2]))
+    prm = params.as_array()
+    winv = np.ascontiguousarray(np.linalg.inv(params.allocation_paper()))
+    tilt, low_thrust, hi, lo = _Peak(), _Peak(), _Peak(), _Peak()
+    undefined = False
+    for first, t in _linspace_chunks(traj.duration_s, n):
+        D = np.ascontiguousarray(derivative_table(traj, t))
+        thrust = D[:, 6:9] + np.array([0.0, 0.0, g])
+        tilt.add(np.degrees(np.arctan2(np.linalg.norm(thrust[:, :2], axis=1), thrust[:, 2])), first)
+        low_thrust.add(-thrust[:, 2], first)
+        xd = np.zeros((len(D), 12))
+        ud = np.empty((len(D), 4))
+        undefined |= _flat_table(D, prm, winv, xd, ud) > 0
+        hi.add(np.max(ud, axis=1), first)
+        lo.add(-np.min(ud, axis=1), first)
 
     def blame(k: int, message: str) -> MissionError:
-        seg = int(np.clip(np.searchsorted(traj.t_starts_s, t[k], side="right") - 1, 0, len(built) - 1))
+        tk = _sample(traj.duration_s, n, k)
+        seg = int(np.clip(np.searchsorted(traj.t_starts_s, tk, side="right") - 1, 0, len(built) - 1))
         return MissionError(path, built[seg].check_line, built[seg].check_key, message)
 
-    k = int(np.argmax(tilt_deg))
-    if tilt_deg[k] > lim.max_tilt_deg + 1e-9:
-        raise blame(k, f"needs a tilt of {tilt_deg[k]:.1f} deg at t = {t[k]:.2f} s, beyond "
-                       f"limits.max_tilt_deg = {lim.max_tilt_deg:g}")
-    try:
-        _, ud = flatness_reference(traj, t, params)
-    except ValueError as exc:
-        raise blame(int(np.argmin(thrust[:, 2])), f"no flatness reference: {exc}") from exc
-    hi = np.max(ud, axis=1)
-    lo = np.min(ud, axis=1)
-    k = int(np.argmax(hi))
-    if hi[k] > params.u_max:
-        raise blame(k, f"needs rotor input u = {hi[k]:.2f} > u_max = {params.u_max:g} at t = {t[k]:.2f} s "
-                       "(climb, turn or tilt too aggressive for the vehicle)")
-    k = int(np.argmin(lo))
-    if lo[k] < params.u_min:
-        raise blame(k, f"needs rotor input u = {lo[k]:.2f} < u_min = {params.u_min:g} at t = {t[k]:.2f} s "
-                       "(descent or turn too aggressive for the vehicle)")
+    def at(k: int) -> str:
+        return f"{_sample(traj.duration_s, n, k):.2f}"
+
+    if tilt.value > lim.max_tilt_deg + 1e-9:
+        raise blame(tilt.index, f"needs a tilt of {tilt.value:.1f} deg at t = {at(tilt.index)} s, beyond "
+                                f"limits.max_tilt_deg = {lim.max_tilt_deg:g}")
+    if undefined:
+        raise blame(low_thrust.index, "no flatness reference: flatness reference: thrust direction undefined "
+                                      "(free fall or horizontal thrust)")
+    if hi.value > params.u_max:
+        raise blame(hi.index, f"needs rotor input u = {hi.value:.2f} > u_max = {params.u_max:g} at t = "
+                              f"{at(hi.index)} s (climb, turn or tilt too aggressive for the vehicle)")
+    if -lo.value < params.u_min:
+        raise blame(lo.index, f"needs rotor input u = {-lo.value:.2f} < u_min = {params.u_min:g} at t = "
+                              f"{at(lo.index)} s (descent or turn too aggressive for the vehicle)")
 
 
 # ----------------------------------------------------------------------------------------------
