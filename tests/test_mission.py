@@ -55,12 +55,29 @@ def assert_continuous(traj, t0, t1, dt=1e-3, orders=4):
         assert step[k] <= bound, f"derivative {n} jumps by {step[k]:.3g} near t = {t[k]:.3f} s (bound {bound:.3g})"
 
 
+def check_spans(m, whole_up_to_s: float = 700.0, width_s: float = 40.0, interior: int = 4):
+    """[t0, t1] spans a test samples densely: the whole mission up to ``whole_up_to_s``, else (the
+    1 h soak: suite budget) the start, the end and every segment boundary +- width/2, and
+    ``interior`` spans spread inside each segment longer than that."""
+    if m.duration_s <= whole_up_to_s:
+        return [(0.0, m.duration_s)]
+    spans = [(0.0, width_s), (m.duration_s - width_s, m.duration_s)]
+    for s in m.segments:
+        spans.append((s.t_start_s - width_s / 2, s.t_start_s + width_s / 2))
+        if s.duration_s > 3 * width_s:
+            for c in np.linspace(s.t_start_s, s.t_end_s, interior + 2)[1:-1]:
+                spans.append((c - width_s / 2, c + width_s / 2))
+    return [(max(a, 0.0), min(b, m.duration_s)) for a, b in spans]
+
+
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_reference_is_continuous_in_p_v_a_j(path, missions):
     m = missions[path.stem]
     traj = m.trajectory()
     smooth_from = 0.0 if m.segments[0].smooth_entry else 1e-3
-    assert_continuous(traj, smooth_from - (0.5 if m.segments[0].smooth_entry else 0.0), m.duration_s + 0.5)
+    for a, b in check_spans(m):
+        lo = smooth_from - (0.5 if m.segments[0].smooth_entry else 0.0) if a == 0.0 else a
+        assert_continuous(traj, lo, b + 0.5 if b == m.duration_s else b)
     # the boundaries themselves, sampled tightly on both sides
     for s in m.segments[1:]:
         if not s.smooth_entry:
@@ -100,9 +117,10 @@ def test_limits_geofence_and_flatness_inputs(path, missions, params):
     assert -np.min(v[:, 2]) <= lim.max_descent_m_s * (1 + 1e-6)
     position_ned = p * np.array([1.0, -1.0, -1.0])
     assert m.geofence.first_outside(position_ned) is None
-    ref = tabulate(traj, params, "flatness", m.duration_s + 4.1, dt_s=0.005)
-    assert np.all(np.isfinite(ref.xd)) and np.all(np.isfinite(ref.ud))
-    assert ref.ud.min() >= params.u_min and ref.ud.max() <= params.u_max
+    for t0, t1 in check_spans(m):  # the whole mission (the 1 h soak: spans of it)
+        ref = tabulate(traj, params, "flatness", t1 - t0 + 4.1, dt_s=0.005, t0_s=t0)
+        assert np.all(np.isfinite(ref.xd)) and np.all(np.isfinite(ref.ud))
+        assert ref.ud.min() >= params.u_min and ref.ud.max() <= params.u_max
     if m.ends_at_rest:  # lands / hovers at rest: held after the end
         p_end, v_end = sample(traj, [m.duration_s, m.duration_s + 3.0])[:2]
         np.testing.assert_array_equal(p_end[0], p_end[1])

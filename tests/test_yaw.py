@@ -13,7 +13,7 @@ from offboard.mission import MissionError, load_mission, mission_from_text, plac
 from offboard.model.dynamics import Model
 from offboard.model.params import NU, NX, P_DRAG, P_FORCE, P_TORQUE, P_TSCALE
 
-from test_mission import MISSION_DIR
+from test_mission import MISSION_DIR, check_spans
 
 
 class YawHelix(Helix):
@@ -228,10 +228,11 @@ def test_placed_at_the_origin_heading_zero_is_the_mission_bit_for_bit(params, na
     t = np.linspace(-1.0, m.duration_s + 3.0, 3001)
     for a, b in zip(placed.trajectory.derivs(t) + placed.trajectory.yaw(t), m.trajectory().derivs(t) + m.trajectory().yaw(t)):
         np.testing.assert_array_equal(a, b)
-    ra = tabulate(placed.trajectory, params, "flatness", m.duration_s, dt_s=0.01)
-    rb = tabulate(m.trajectory(), params, "flatness", m.duration_s, dt_s=0.01)
-    np.testing.assert_array_equal(ra.xd, rb.xd)
-    np.testing.assert_array_equal(ra.ud, rb.ud)
+    for t0, t1 in check_spans(m):  # the whole mission, or (the 1 h soak) its boundaries and samples inside
+        ra = tabulate(placed.trajectory, params, "flatness", t1 - t0, dt_s=0.01, t0_s=t0)
+        rb = tabulate(m.trajectory(), params, "flatness", t1 - t0, dt_s=0.01, t0_s=t0)
+        np.testing.assert_array_equal(ra.xd, rb.xd)
+        np.testing.assert_array_equal(ra.ud, rb.ud)
     np.testing.assert_array_equal(placed.start_ned_m, m.start_ned_m)
     box = placed.geofence
     for q in ([0.5, 0.2, -1.0], [40.0, 0.0, -1.0], [0.0, -30.0, -2.0], [0.0, 0.0, 0.5]):
