@@ -2,7 +2,7 @@
 
     mission = load_mission("config/missions/circle.yaml", params)   # MissionError on any fault
     traj = mission.trajectory()        # a control.reference.Trajectory, paper frame
-    tabulate(traj, params, "flatness", mission.duration_s + lookahead_s, dt_s)
+    tabulate(traj, params, "flatness", mission.duration_s + lookahead_s, dt_s)  # a flight: WindowedReference
     mission.segment_at(t_s)            # (index, name) for status and logs
     placed = place_mission(mission, position_ned_m, heading_ned_rad)  # where the vehicle starts
 
