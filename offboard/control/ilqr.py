@@ -521,6 +521,9 @@ class SolveResult:
         return self.status.failed
 
 
+_STATUSES = tuple(SolveStatus(i) for i in range(len(SolveStatus)))  # by code, without the enum's lookup
+
+
 @dataclass(frozen=True)
 class SolverSettings:
     """Keys relative to config/controller.yaml's top level (the controller's ``iterations`` sets
@@ -615,20 +618,26 @@ class ILQRSolver:
         rollout(self.x0, self.us, self.xs, self.xs_new, self.K, 0.0, self.prm, self.h, self.scratch)
         return self._iterate(max_iter, t0)
 
+    def cfg_with(self, max_iter: int) -> np.ndarray:
+        """The kernel's settings array with another iteration budget (a copy)."""
+        cfg = self.cfg.copy()
+        cfg[C_MAX_ITER] = max_iter
+        return cfg
+
     def _iterate(self, max_iter: int | None, t0: float) -> SolveResult:
-        cfg = self.cfg
-        if max_iter is not None:
-            cfg = cfg.copy()
-            cfg[C_MAX_ITER] = max_iter
         al_ilqr(self.x0, self.xs, self.us, self.xr, self.ur, self.q, self.r, self.qf, self.tau,
                 self.umin, self.umax, self.lam, self.mu, self.A, self.B, self.K, self.kff,
-                self.xs_new, self.us_new, self.prm, self.h, cfg, self.stats, self.scratch,
-                self.jscratch, self.bw, self.dJ)
-        st = self.stats
+                self.xs_new, self.us_new, self.prm, self.h, self.cfg if max_iter is None else self.cfg_with(max_iter),
+                self.stats, self.scratch, self.jscratch, self.bw, self.dJ)
+        return self.result(t0)
+
+    def result(self, t0: float) -> SolveResult:
+        """The SolveResult of the kernel's last run (stats), timed from perf_counter t0."""
+        st = self.stats.tolist()
         return SolveResult(
-            xs=self.xs, us=self.us, K=self.K, kff=self.kff, cost=float(st[S_COST]),
-            cost_initial=float(st[S_COST0]), iterations=int(st[S_ITERS]),
-            status=SolveStatus(int(st[S_STATUS])), max_violation=float(st[S_VIOL]),
-            solve_time_s=time.perf_counter() - t0, gamma=float(st[S_GAMMA]),
+            xs=self.xs, us=self.us, K=self.K, kff=self.kff, cost=st[S_COST],
+            cost_initial=st[S_COST0], iterations=int(st[S_ITERS]),
+            status=_STATUSES[int(st[S_STATUS])], max_violation=st[S_VIOL],
+            solve_time_s=time.perf_counter() - t0, gamma=st[S_GAMMA],
             line_search_tries=int(st[S_LS_TRIES]), accepted_steps=int(st[S_ACCEPTED]),
             al_updates=int(st[S_AL_UPDATES]))

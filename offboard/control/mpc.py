@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from offboard.config import Section, default_config_dir, group, load_dataclass, load_yaml, setting
-from offboard.control.ilqr import ILQRSolver, SolveResult, SolverSettings, rollout, tau_schedule
+from offboard.control.ilqr import ILQRSolver, SolveResult, SolverSettings, al_ilqr, rollout, tau_schedule
 from offboard.control.rate_lag import RateLagConfig, RateLagIdentifier
 from offboard.estimation import DisturbanceEstimator, EstimationConfig, Estimates
 from offboard.estimation.ekf import SC_T
@@ -160,6 +160,46 @@ def _policy(xs, us, K, x, f, prm, T, xp, scratch, out):
         out[j] = s
 
 
+@njit(**JIT)
+def _clip_into(u, lo, hi, out):
+    """out = np.clip(u, lo, hi) element by element, as numpy's float loop does it: a NaN stays
+    NaN, max(u, lo) takes lo unless u > lo, min(., hi) takes hi unless . < hi (signed zeros too)."""
+    for j in range(NU):
+        v = u[j]
+        if v == v:
+            v = v if v > lo[j] else lo[j]
+            if v == v:
+                v = v if v < hi[j] else hi[j]
+        out[j] = v
+
+
+@njit(**JIT)
+def _feedback_tick(xs, us, K, x, f, prm, T, xp, scratch, umin, umax, u_raw, u_out):
+    """A tick between re-plans in one call: ``_policy`` into u_raw, clipped into u_out."""
+    _policy(xs, us, K, x, f, prm, T, xp, scratch, u_raw)
+    _clip_into(u_raw, umin, umax, u_out)
+
+
+@njit(**JIT)
+def _replan(shift, elapsed, fb, mu0, x, x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff,
+            xs_new, us_new, xs_fb, prm, h, cfg, stats, scratch, jscratch, bw, dJ, u_raw, u_out):
+    """A re-plan in one call (Algorithm 1 lines 3-21): warm start (shift: 0 none, 1 one knot,
+    2 ``elapsed`` knots), rollout from x (feedback gain fb on the shifted plan), AL-iLQR
+    iterations, the first input into u_raw and clipped into u_out."""
+    for i in range(NX):
+        x0[i] = x[i]
+    if shift == 1:
+        _shift(xs, us, K, lam, mu, xs_fb, mu0)
+    elif shift == 2:
+        _shift_frac(xs, us, K, lam, mu, xs_fb, elapsed)
+    rollout(x0, us, xs, xs_fb, K, fb, prm, h, scratch)
+    al_ilqr(x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff,
+            xs_new, us_new, prm, h, cfg, stats, scratch, jscratch, bw, dJ)
+    for j in range(NU):
+        u_raw[j] = us[0, j]
+    _clip_into(u_raw, umin, umax, u_out)
+
+
 @dataclass
 class StepResult:
     u: np.ndarray               # applied input (clipped), shape (4,)
@@ -195,6 +235,7 @@ class MPC:
         self._u_plan = np.zeros(NU)
         self._x_plan = np.zeros(NX)
         self._fb = 1.0 if config.warm_start == "feedback" else 0.0
+        self._mu0 = float(config.solver.mu_initial)
         est = config.estimation
         self.estimator: DisturbanceEstimator | None = None
         if est.enabled:
@@ -267,10 +308,10 @@ class MPC:
             x = est.x_solver
             if lead:
                 self.last_state_lead_s = t_plan - ts
+        u_raw = np.empty(NU)
         if not replan:
-            _policy(s.xs, s.us, s.K, x, elapsed, s.prm, self.T, self._x_plan, s.scratch, self._u_plan)
-            u_raw = self._u_plan.copy()
-            np.clip(u_raw, s.umin, s.umax, out=self._u_applied)
+            _feedback_tick(s.xs, s.us, s.K, x, elapsed, s.prm, self.T, self._x_plan, s.scratch, s.umin, s.umax,
+                           u_raw, self._u_applied)
             if est is not None:
                 est.record_input(t_s, self._u_applied)
             return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=None)
@@ -278,24 +319,24 @@ class MPC:
             self.reference.fill_estimated(t_plan, self.T, s.xr, s.ur, s.prm)
         else:
             self.reference.fill(t_s, self.T, s.xr, s.ur)
-        s.x0[:] = x
         if self._started:
-            if abs(elapsed - 1.0) < 1e-6:
-                _shift(s.xs, s.us, s.K, s.lam, s.mu, self._xs_fb, s.settings.mu_initial)
-            else:
-                _shift_frac(s.xs, s.us, s.K, s.lam, s.mu, self._xs_fb, elapsed)
-            rollout(s.x0, s.us, s.xs, self._xs_fb, s.K, self._fb, s.prm, s.h, s.scratch)
+            shift = 1 if abs(elapsed - 1.0) < 1e-6 else 2
+            fb = self._fb
             late = t_s - self._t_next
             self._t_next = self._t_next + self.T if late < 0.5 * self.T else t_s + self.T
         else:
-            rollout(s.x0, s.us, s.xs, self._xs_fb, s.K, 0.0, s.prm, s.h, s.scratch)
+            shift = 0
+            fb = 0.0
             self._started = True
             self._t_next = t_s + self.T
         self._t_last = t_s
         self._t_knot0 = t_plan if self._lead else t_s
-        res = s._iterate(max_iter, t0)
-        u_raw = s.us[0].copy()
-        np.clip(u_raw, s.umin, s.umax, out=self._u_applied)
+        # shift, rollout, iterations and clipping in one compiled call (s._iterate's kernel)
+        _replan(shift, elapsed, fb, self._mu0, x, s.x0, s.xs, s.us, s.xr, s.ur, s.q, s.r, s.qf, s.tau, s.umin,
+                s.umax, s.lam, s.mu, s.A, s.B, s.K, s.kff, s.xs_new, s.us_new, self._xs_fb, s.prm, s.h,
+                s.cfg if max_iter is None else s.cfg_with(max_iter), s.stats, s.scratch, s.jscratch, s.bw, s.dJ,
+                u_raw, self._u_applied)
+        res = s.result(t0)
         if est is not None:
             est.record_input(t_s, self._u_applied)
         return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=res)
