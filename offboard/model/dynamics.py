@@ -137,10 +137,16 @@ def rk4_step(x, u, prm, h, out, scratch):
     rk4_step_drag(x, u, prm, h, _NO_WIND, 0.0, out, scratch)
 
 
+# Nothing in Eq. (1) depends on the position: the columns of d[x, u] below NJ0 stay exactly zero in
+# every RK4 stage (A's are the identity's), and the stage maps' position rows are never read.
+NJ0 = 3
+
+
 @njit(**JIT)
 def _jc_mult(x, u, prm, M, S, fout):
     """S = Jx(x, u) @ M + [0 | Ju(x, u)] for M (12, 16), using the sparsity of Eq. (1);
-    fout = f(x, u) of Eq. (1) from the same trigonometry.
+    fout = f(x, u) of Eq. (1) from the same trigonometry. Columns from NJ0 on (the others are
+    zero: ``rk4_step_jac``); M's rows from 3 on (Jx's position columns are zero).
 
     Jx has nonzeros only in: d pos_dot/d vel (I), d acc/d angles (3x3), d angles_dot/d rates (I),
     d rates_dot/d rates (3x3), and d acc_xy/d vel_xy (-c/m) when the drag slot is set. Ju has nonzeros in the acceleration rows (the thrust direction,
@@ -212,7 +218,7 @@ def _jc_mult(x, u, prm, M, S, fout):
     w20 = c3 * q
     w21 = c3 * p
     ncol = M.shape[1]
-    for j in range(ncol):
+    for j in range(NJ0, ncol):
         m6 = M[6, j]
         m7 = M[7, j]
         m8 = M[8, j]
@@ -232,7 +238,7 @@ def _jc_mult(x, u, prm, M, S, fout):
         S[10, j] = w10 * m9 + w12 * m11
         S[11, j] = w20 * m9 + w21 * m10
     if drag:  # d acc_xy / d v_xy = -c/m
-        for j in range(ncol):
+        for j in range(NJ0, ncol):
             S[3, j] -= cd * M[3, j]
             S[4, j] -= cd * M[4, j]
     kx = alpha * L / Ix
@@ -269,37 +275,42 @@ def rk4_step_jac(x, u, prm, h, out, A, B, scratch, jscratch):
     S4 = jscratch[3]
     M = jscratch[4]
     nc = NX + NU
-    # stage 1: M = [I | 0]
-    for i in range(NX):
-        for j in range(nc):
+    # stage 1: M = [I | 0] (columns from NJ0, rows from 3: all that _jc_mult reads)
+    for i in range(3, NX):
+        for j in range(NJ0, nc):
             M[i, j] = 0.0
         M[i, i] = 1.0
     _jc_mult(x, u, prm, M, S1, k1)
     # stage 2
     for i in range(NX):
         xt[i] = x[i] + 0.5 * h * k1[i]
-        for j in range(nc):
+    for i in range(3, NX):
+        for j in range(NJ0, nc):
             M[i, j] = 0.5 * h * S1[i, j]
         M[i, i] += 1.0
     _jc_mult(xt, u, prm, M, S2, k2)
     # stage 3
     for i in range(NX):
         xt[i] = x[i] + 0.5 * h * k2[i]
-        for j in range(nc):
+    for i in range(3, NX):
+        for j in range(NJ0, nc):
             M[i, j] = 0.5 * h * S2[i, j]
         M[i, i] += 1.0
     _jc_mult(xt, u, prm, M, S3, k3)
     # stage 4
     for i in range(NX):
         xt[i] = x[i] + h * k3[i]
-        for j in range(nc):
+    for i in range(3, NX):
+        for j in range(NJ0, nc):
             M[i, j] = h * S3[i, j]
         M[i, i] += 1.0
     _jc_mult(xt, u, prm, M, S4, k4)
     h6 = h / 6.0
     for i in range(NX):
         out[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        for j in range(NX):
+        for j in range(NJ0):
+            A[i, j] = 0.0
+        for j in range(NJ0, NX):
             A[i, j] = h6 * (S1[i, j] + 2.0 * S2[i, j] + 2.0 * S3[i, j] + S4[i, j])
         A[i, i] += 1.0
         for j in range(NU):
