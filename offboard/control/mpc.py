@@ -200,6 +200,26 @@ def _replan(shift, elapsed, fb, mu0, x, x0, xs, us, xr, ur, q, r, qf, tau, umin,
     _clip_into(u_raw, umin, umax, u_out)
 
 
+@njit(cache=True, nogil=True)
+def _body_rates(x, out):
+    """``frames.body_rates_from_euler_rates(x[6:9], x[9:12])`` into out, the same operations in
+    the same order (no fast-math: bit for bit the Python function's numbers)."""
+    phi = x[6]
+    th = x[7]
+    dphi = x[9]
+    dth = x[10]
+    dpsi = x[11]
+    out[0] = dphi - math.sin(th) * dpsi
+    out[1] = math.cos(phi) * dth + math.sin(phi) * math.cos(th) * dpsi
+    out[2] = -math.sin(phi) * dth + math.cos(phi) * math.cos(th) * dpsi
+
+
+@njit(**JIT)
+def _plan_state(xs, us, k, prm, h, out, scratch):
+    """Knot k of the plan integrated under its input for h seconds (``MPC.plan_state``)."""
+    rk4_step(xs[k], us[k], prm, h, out, scratch)
+
+
 @dataclass
 class StepResult:
     u: np.ndarray               # applied input (clipped), shape (4,)
@@ -234,6 +254,8 @@ class MPC:
         self._u_applied = np.zeros(NU)
         self._u_plan = np.zeros(NU)
         self._x_plan = np.zeros(NX)
+        self._plan_scratch = np.zeros((5, NX))
+        self._w_body = np.zeros(3)  # body rates (scratch of step and rate_target)
         self._fb = 1.0 if config.warm_start == "feedback" else 0.0
         self._mu0 = float(config.solver.mu_initial)
         est = config.estimation
@@ -295,8 +317,8 @@ class MPC:
             self._tick_dt = min(self.T, dt if self._tick_dt is None else 0.7 * self._tick_dt + 0.3 * dt)
         self._t_tick = t_s
         if self.rate_lag is not None:  # the measured body rates against the commands in force
-            self.rate_lag.update(t_s if state_time_s is None else float(state_time_s),
-                                 frames.body_rates_from_euler_rates(x[6:9], x[9:12]))
+            _body_rates(x, self._w_body)
+            self.rate_lag.update(t_s if state_time_s is None else float(state_time_s), self._w_body)
         replan = not self._started or self._due(t_s)
         t_plan = t_s
         if est is not None:
@@ -364,9 +386,10 @@ class MPC:
         from t_s (``discard_applied`` if it is not sent)."""
         if self.rate_lag is None:
             return self.plan_state(t_s - self._t_knot0 + period_s)
-        lead = self.rate_lag.lead_s(period_s)
+        lead = self.rate_lag.leads_s(period_s)
         x_target = self.plan_state(t_s - self._t_knot0 + lead[0])
-        w = frames.body_rates_from_euler_rates(x_target[6:9], x_target[9:12])
+        w = self._w_body
+        _body_rates(x_target, w)
         if lead[1] != lead[0] or lead[2] != lead[0]:  # each axis from the plan at its own lead
             for ax in (1, 2):
                 x_ax = x_target if lead[ax] == lead[0] else self.plan_state(t_s - self._t_knot0 + lead[ax])
@@ -434,8 +457,8 @@ class MPC:
         s = self.solver
         f = min(max(dt_s / self.T, 0.0), float(self.N) - 1e-9)
         k = int(f)
-        out = np.zeros(NX)
-        rk4_step(s.xs[k], s.us[k], s.prm, (f - k) * self.T, out, np.zeros((5, NX)))
+        out = np.empty(NX)
+        _plan_state(s.xs, s.us, k, s.prm, (f - k) * self.T, out, self._plan_scratch)
         return out
 
     @property

@@ -70,7 +70,14 @@ class RateLagIdentifier:
     def lead_s(self, period_s: float) -> np.ndarray:
         """How far ahead of now the plan's rates are asked for, per axis: the middle of the held
         period plus the lag (half a period until one is identified)."""
-        return np.array([0.5 * period_s + (0.5 * period_s if lag is None else lag) for lag in self.lag_s])
+        return np.array(self.leads_s(period_s))
+
+    def leads_s(self, period_s: float) -> tuple[float, float, float]:
+        """``lead_s`` as a tuple of floats (no array: the MPC asks every tick)."""
+        half = 0.5 * period_s
+        l0, l1, l2 = self.lag_s
+        return (half + (half if l0 is None else l0), half + (half if l1 is None else l1),
+                half + (half if l2 is None else l2))
 
     def record(self, t_s: float, body_rate_rad_s) -> None:
         """The rates commanded at t_s (they hold until the next command)."""
