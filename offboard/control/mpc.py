@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from offboard.config import Section, default_config_dir, group, load_dataclass, load_yaml, setting
-from offboard.control.ilqr import ILQRSolver, SolveResult, SolverSettings, al_ilqr, rollout, tau_schedule
+from offboard.control.ilqr import ILQRSolver, SolveResult, SolverSettings, _finite, al_ilqr, rollout, tau_schedule
 from offboard.control.rate_lag import RateLagConfig, RateLagIdentifier
 from offboard.estimation import DisturbanceEstimator, EstimationConfig, Estimates
 from offboard.estimation.ekf import SC_T
@@ -220,6 +220,27 @@ def _plan_state(xs, us, k, prm, h, out, scratch):
     rk4_step(xs[k], us[k], prm, h, out, scratch)
 
 
+@njit(**JIT)
+def _all_finite(x):
+    for i in range(x.shape[0]):
+        if not _finite(x[i]):
+            return False
+    return True
+
+
+@njit(**JIT)
+def _max_abs_diff(a, b):
+    """np.max(np.abs(a - b)) of two inputs (a NaN gives NaN)."""
+    m = abs(a[0] - b[0])
+    for j in range(1, NU):
+        v = abs(a[j] - b[j])
+        if v != v:
+            return v
+        if v > m:
+            m = v
+    return m
+
+
 @dataclass
 class StepResult:
     u: np.ndarray               # applied input (clipped), shape (4,)
@@ -228,7 +249,7 @@ class StepResult:
 
     @property
     def clip_amount(self) -> float:
-        return float(np.max(np.abs(self.u - self.u_unclipped)))
+        return float(_max_abs_diff(self.u, self.u_unclipped))
 
 
 class MPC:
@@ -299,7 +320,7 @@ class MPC:
         ``discard_applied`` when something else was sent)."""
         s = self.solver
         x = np.asarray(x, dtype=float)
-        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+        if x.shape != (NX,) or not _all_finite(x):
             raise ValueError(f"MPC state must be 12 finite values, got {x!r}")
         x = self._unwrapped(x, t_s)
         t0 = time.perf_counter()
