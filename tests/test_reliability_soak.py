@@ -1,5 +1,5 @@
 """Issue 6 item 12, soak: a long looping mission flown by `offboard mission run --sim` as a
-subprocess; its RSS sampled from /proc every 2 s; at the end the tlog must hold exactly the frames
+subprocess; its RSS sampled from /proc every 0.5 s; at the end the tlog must hold exactly the frames
 the summary says were sent and received, per message type. Slow only (run with -m slow)."""
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def soak(tmp_path, turns: int, lockstep: bool, rate: float):
             rss.append((round(time.monotonic() - t0, 1), rss_kb(p.pid) / 1024.0))
         except OSError:
             break
-        time.sleep(2.0)
+        time.sleep(0.5)  # a 5-min lockstep flight takes under 20 s of wall time
     out, _ = p.communicate(timeout=60)
     s = json.loads(out)
     return s, rss
@@ -58,17 +58,24 @@ def check(s, rss):
         d[m.get_type()] = d.get(m.get_type(), 0) + 1
     assert ours == s["tx_by_type"], (ours, s["tx_by_type"])
     assert theirs == s["rx_by_type"], (theirs, s["rx_by_type"])
-    # memory flat while flying: from 25 % to 85 % of the run (the start imports and warms up, the end
-    # loads the CSV for the NPZ and plots) RSS grows by less than 5 MB
-    mid = [v for t, v in rss[len(rss) // 4:int(len(rss) * 0.85)]]
-    assert len(mid) >= 10, f"too few RSS samples to judge growth: {rss}"  # 2 s apart: a 5 min run has ~100
-    growth = max(mid) - mid[0]
+    # memory flat while flying: the daemon's own RSS at mission start and end (from /proc) ...
+    growth_flight = s["rss_mb_mission_end"] - s["rss_mb_mission_start"]
+    assert growth_flight < 5.0, (s["rss_mb_mission_start"], s["rss_mb_mission_end"])
     print("rss curve (s, MiB):", [(t, round(v, 1)) for t, v in rss[:: max(1, len(rss) // 40)]])
-    assert growth < 5.0, rss
+    # ... and, when the flight is most of the process's life (real time, 1 h lockstep), sampled from
+    # outside from 25 % to 85 % of the run (the start imports and warms up, the end loads the CSV for
+    # the NPZ and plots); a 5-min lockstep flight takes ~8 s of a ~14 s process: the first check only
+    growth = None
+    if s["wall_s"] >= 60.0:
+        mid = [v for t, v in rss[len(rss) // 4:int(len(rss) * 0.85)]]
+        assert len(mid) >= 10, f"too few RSS samples to judge growth: {rss}"  # 0.5 s apart
+        growth = max(mid) - mid[0]
+        assert growth < 5.0, rss
     return {"wall_s": s["wall_s"], "duration_s": s["duration_s"], "ticks": s["ticks"], "overruns": s["overruns"],
             "tick_late_ms_max": s["tick_late_ms_max"], "latency_ms_p99": s["latency_ms_p99"],
             "compute_ms_p99": s["compute_ms_p99"], "rss_mb": [rss[0], rss[len(rss) // 2], rss[-1]] if rss else None,
-            "rss_growth_2nd_half_mb": round(growth, 2), "inputs": inputs, "rmse_pos_m": s["rmse_pos_m"], "tlog_frames": len(frames)}
+            "rss_growth_flight_mb": round(growth_flight, 2),
+            "rss_growth_sampled_mb": None if growth is None else round(growth, 2), "inputs": inputs, "rmse_pos_m": s["rmse_pos_m"], "tlog_frames": len(frames)}
 
 
 @pytest.mark.slow
