@@ -51,8 +51,8 @@ estimation:                 # docs/estimation.md: offset-free MPC (force, torque
     attitude_rad: 0.01
     rate_rad_s: 0.05
   unmodelled:               # white accelerations the model lacks: q = sigma^2 * time_s
-    accel_m_s2: 0.5
-    time_s: 0.02
+    accel_m_s2: 0.1         # 1 % g: thrust ripple the model misses within a sample (vibration is far above
+    time_s: 0.02            #   the ODOMETRY bandwidth and absent from an EKF's velocity)
     angular_fraction: 0.05  # of the largest angular acceleration (actuator; attitude_rate: 1)
   force:                    # world frame: random walk of a gust's intensity q = 2 (gust * m g)^2 / gust_time_s
     gust_fraction_of_weight: 0.025

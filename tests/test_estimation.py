@@ -143,6 +143,41 @@ def test_closed_loop_constant_disturbance_zero_steady_state(params, what):
     assert errs[False] >= 5e-3, errs
 
 
+def _gust_helix_rmse_m(params, cfg, seed, dur=12.0, rate_hz=50.0, gust_n=0.15, tau_s=2.0):
+    """The helix at 50 Hz ticks against the model with a first-order (Ornstein-Uhlenbeck) gust force
+    of std gust_n per axis around (0.3, -0.2, 0) N, telemetry with SIM_NOISE (R matched); position
+    RMSE for t >= 5 s."""
+    mpc = mpc_from_config(params, cfg, Helix(), dur)
+    T = 1.0 / rate_hz
+    plant = Model(params, T)
+    mpc.estimator.set_telemetry_variance(SIM_NOISE ** 2)
+    rng = np.random.default_rng(seed)
+    a = math.exp(-T / tau_s)
+    gust = np.zeros(3)
+    x = np.zeros(NX)
+    x[[0, 1, 3, 5]] = 1.0  # on Eq. (26) at t = 0
+    err = []
+    for k in range(int(round(dur / T))):
+        t = k * T
+        gust = a * gust + gust_n * math.sqrt(1.0 - a * a) * rng.standard_normal(3)
+        plant.prm[P_FORCE:P_FORCE + 3] = np.array([0.3, -0.2, 0.0]) + gust
+        r = mpc.step(x + rng.standard_normal(NX) * SIM_NOISE, t)
+        if t >= 5.0:
+            err.append(np.linalg.norm(x[:3] - mpc.reference.at(np.array([t]))[0][0, :3]))
+        x = plant.step(x, r.u)
+    return float(np.sqrt(np.mean(np.square(err))))
+
+
+def test_gust_force_is_tracked_under_telemetry_noise(params):
+    """0.5 m/s gusts (2 s) on 0.3 N s/m of drag, as config/sim_mismatch.yaml, with its EKF-level noise:
+    the white acceleration the filter assumes competes with the force walk for the velocity
+    innovations. At 1 % g the helix stays within 14.5 mm RMSE (mean of 3 seeds: 12.7 mm); the former
+    5 % g (vibration counted as white acceleration) let the force estimate lag: 16.7 mm."""
+    cfg = ControllerConfig.load()
+    rmse = [_gust_helix_rmse_m(params, cfg, seed) for seed in (1, 2, 3)]
+    assert np.mean(rmse) <= 0.0145, rmse
+
+
 def test_bounded_under_noise_and_bad_telemetry(params, rng):
     """NaN, time going backwards and single outliers are refused or skipped and counted; under
     heavy noise and random junk every estimate stays finite and inside its configured range."""

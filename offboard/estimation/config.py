@@ -44,7 +44,7 @@ class EstimationConfig:
     prediction_step_s: float = setting(0.02, lo=0.001, hi=1.0)  # the filter's RK4 substeps (<= this, <= T)
     telemetry: TelemetryNoise = group(TelemetryNoise, "telemetry_std")
     use_odometry_covariance: bool = setting(True)  # R from the ODOMETRY covariance diagonal when given
-    unmodelled_accel_m_s2: float = setting(0.5, "unmodelled.accel_m_s2", lo=0.0)  # white accel. (1 sigma) ...
+    unmodelled_accel_m_s2: float = setting(0.1, "unmodelled.accel_m_s2", lo=0.0)  # white accel. (1 sigma) ...
     unmodelled_time_s: float = setting(0.02, "unmodelled.time_s", lo=0.0, lo_open=True, hi=1.0)  # ... over this
     unmodelled_angular_fraction: float = setting(0.05, "unmodelled.angular_fraction", lo=0.0, hi=10.0)
     # force (world frame): gust-like, std k m g over a correlation time
