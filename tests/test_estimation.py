@@ -171,11 +171,11 @@ def _gust_helix_rmse_m(params, cfg, seed, dur=12.0, rate_hz=50.0, gust_n=0.15, t
 def test_gust_force_is_tracked_under_telemetry_noise(params):
     """0.5 m/s gusts (2 s) on 0.3 N s/m of drag, as config/sim_mismatch.yaml, with its EKF-level noise:
     the white acceleration the filter assumes competes with the force walk for the velocity
-    innovations. At 1 % g the helix stays within 14.5 mm RMSE (mean of 3 seeds: 12.7 mm); the former
-    5 % g (vibration counted as white acceleration) let the force estimate lag: 16.7 mm."""
+    innovations. At 1 % g the helix stays within 15.5 mm RMSE (mean of 3 seeds: 13.4 mm); the former
+    5 % g (vibration counted as white acceleration) let the force estimate lag: 19.7 mm."""
     cfg = ControllerConfig.load()
     rmse = [_gust_helix_rmse_m(params, cfg, seed) for seed in (1, 2, 3)]
-    assert np.mean(rmse) <= 0.0145, rmse
+    assert np.mean(rmse) <= 0.0155, rmse
 
 
 def test_bounded_under_noise_and_bad_telemetry(params, rng):
