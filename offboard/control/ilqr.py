@@ -183,7 +183,10 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
     k, K, V_x or V_xx at any stage).
 
     Exploits the structure of A: the RK4 map of Eq. (1) is block upper triangular in the blocks
-    (position, velocity, angles, rates), so column j of A is zero below row 3 (j // 3 + 1).
+    (position, velocity, angles, rates), so column j of A is zero below row 3 (j // 3 + 1), and
+    its position and angle diagonal blocks are the identity (nothing in Eq. 1 depends on the
+    position; the angles' derivatives are the rates, whose derivatives do not depend on the
+    angles): a product with one of their ones is an addition, with their zeros nothing.
     dJ[0] = sum k^T Q_u, dJ[1] = 1/2 sum k^T Q~uu k (Eq. 24).
     """
     N = us.shape[0]
@@ -227,14 +230,29 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
                 lu[j] -= lam[k, NU + j] + mu[k, NU + j] * cl
                 Quu[j, j] += mu[k, NU + j]
         # Loops run with the contiguous index innermost (SIMD) and skip the known zeros of A:
-        # A[r, j] = 0 unless j >= 3 (r // 3).
+        # A[r, j] = 0 unless j >= 3 (r // 3); in the identity blocks (rows 0-2, 6-8) only A[r, r]
+        # = 1 (each element's sum keeps its order: ascending r).
         # VA = V'xx A
         for i in range(NX):
             for j in range(NX):
                 VA[i, j] = 0.0
-            for rr in range(NX):
+            for rr in range(3):
                 v = Vxx[i, rr]
-                for j in range(3 * (rr // 3), NX):
+                VA[i, rr] += v
+                for j in range(3, NX):
+                    VA[i, j] += v * Ak[rr, j]
+            for rr in range(3, 6):
+                v = Vxx[i, rr]
+                for j in range(3, NX):
+                    VA[i, j] += v * Ak[rr, j]
+            for rr in range(6, 9):
+                v = Vxx[i, rr]
+                VA[i, rr] += v
+                for j in range(9, NX):
+                    VA[i, j] += v * Ak[rr, j]
+            for rr in range(9, NX):
+                v = Vxx[i, rr]
+                for j in range(9, NX):
                     VA[i, j] += v * Ak[rr, j]
         # Qxx = tau l_xx + A^T V'xx A ; Qx = tau l_x + A^T V'x  (Eq. 16)
         for i in range(NX):
@@ -244,7 +262,13 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
             Qx[i] = 2.0 * tk * q[i] * (xs[k, i] - xr[k, i])
         for rr in range(NX):
             vx = Vx[rr]
-            for i in range(3 * (rr // 3), NX):
+            i0 = 3 * (rr // 3)
+            if rr < 3 or 6 <= rr < 9:  # identity block: row rr's one, then the next block's columns
+                Qx[rr] += vx
+                for j in range(NX):
+                    Qxx[rr, j] += VA[rr, j]
+                i0 += 3
+            for i in range(i0, NX):
                 a = Ak[rr, i]
                 Qx[i] += a * vx
                 for j in range(NX):
