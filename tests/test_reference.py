@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from offboard.config import default_config_dir
-from offboard.control.mpc import ControllerConfig, tabulate_for
+from offboard.control.mpc import ControllerConfig, reference_rows, tabulate_for
 from offboard.control.reference import WindowedReference, tabulate
 from offboard.mission import load_mission, place_mission
 from offboard.mission import mission as mission_module
@@ -80,6 +80,29 @@ def test_shifted_campaign_reference_is_the_shifted_table_bit_for_bit(params, rng
     states = WindowedReference(m.trajectory(), params, ctrl.reference, span, dt_s=ctrl.sample_time_s / 20.0,
                                tables="states", horizon_s=ctrl.horizon * ctrl.sample_time_s, shift_paper_m=shift)
     assert_same_fills(whole["states"], states, times, False, params.as_array())
+
+
+def test_a_window_from_rows_computed_once_is_the_whole_table_bit_for_bit(params, rng):
+    """A campaign's flights of one mission share its derivative rows (computed once,
+    campaign.flight._reference): each window, shifted by its own start offset, fills as the whole
+    table shifted."""
+    m = load_mission(MISSION_DIR / "waypoints.yaml", params)
+    ctrl = ControllerConfig.load()
+    span = m.duration_s + (ctrl.horizon + 2) * ctrl.sample_time_s
+    rows = reference_rows(ctrl, m.trajectory(), m.duration_s, extra_knots=2)
+    before = rows.copy()
+    times = flight_times(rng, span)
+    for shift in (np.zeros(3), np.array([0.37, -1.25, 0.0])):
+        whole = tabulate(m.trajectory(), params, ctrl.reference, span, dt_s=ctrl.sample_time_s / 20.0,
+                         tables="derivatives")
+        whole.derivs[:, 0:3] += shift
+        win = tabulate_for(params, ctrl, m.trajectory(), m.duration_s, extra_knots=2, shift_paper_m=shift,
+                           rows_source=rows)
+        assert_same_fills(whole, win, times, True, params.as_array())
+        assert win.refills > 20 and win.moves >= 5
+    assert np.array_equal(rows, before)  # the shared rows are only read
+    with pytest.raises(ValueError, match="rows_source"):
+        tabulate_for(params, ctrl, m.trajectory(), m.duration_s + 1.0, extra_knots=2, rows_source=rows)
 
 
 def test_reference_memory_does_not_grow_with_the_mission(params):

@@ -46,10 +46,17 @@ def _mission(c: Campaign, k: int):
 def _reference(c: Campaign, k: int, j: int, shift_paper_m=None):
     """Controller j's reference for mission k, translated by shift_paper_m (as Flight.__init__ builds it:
     a window of the T/20 table, computed as the flight goes; a new one per flight)."""
-    from offboard.control.mpc import tabulate_for
+    from offboard.control.mpc import reference_rows, reference_tables, tabulate_for
     mission = _mission(c, k)
-    return tabulate_for(c.vehicle, c.controllers[j].ctrl, mission.trajectory(), mission.duration_s, extra_knots=2,
-                        shift_paper_m=shift_paper_m)
+    ctrl = c.controllers[j].ctrl
+    rows = None
+    if reference_tables(ctrl) == "derivatives":  # the window's rows, computed once per mission
+        key = ("rows", c.digest, k, j)
+        if key not in _CACHE:
+            _CACHE[key] = reference_rows(ctrl, mission.trajectory(), mission.duration_s, extra_knots=2)
+        rows = _CACHE[key]
+    return tabulate_for(c.vehicle, ctrl, mission.trajectory(), mission.duration_s, extra_knots=2,
+                        shift_paper_m=shift_paper_m, rows_source=rows)
 
 
 def _baseline_refs(c: Campaign, k: int, j: int):

@@ -500,14 +500,23 @@ def reference_tables(config: ControllerConfig) -> str:
     return "derivatives" if config.estimation.enabled else "states"
 
 
-def tabulate_for(params, config, traj, duration_s, extra_knots: int = 1, shift_paper_m=None):
+def tabulate_for(params, config, traj, duration_s, extra_knots: int = 1, shift_paper_m=None, rows_source=None):
     """The reference a flight of ``duration_s`` holds: T/20 grid over the duration plus the horizon,
-    a window at a time (``reference.WindowedReference``: memory independent of the duration)."""
+    a window at a time (``reference.WindowedReference``: memory independent of the duration).
+    rows_source: ``reference_rows`` of the same arguments (rows computed once for many flights)."""
     from offboard.control.reference import WindowedReference
     span = duration_s + (config.horizon + extra_knots) * config.sample_time_s
     dt = config.sample_time_s / 20.0
     return WindowedReference(traj, params, config.reference, span, dt_s=dt, tables=reference_tables(config),
-                             horizon_s=config.horizon * config.sample_time_s, shift_paper_m=shift_paper_m)
+                             horizon_s=config.horizon * config.sample_time_s, shift_paper_m=shift_paper_m,
+                             rows_source=rows_source)
+
+
+def reference_rows(config, traj, duration_s, extra_knots: int = 1):
+    """The derivative rows ``tabulate_for`` (same arguments) computes as a flight goes, all at once."""
+    from offboard.control.reference import WindowedReference
+    span = duration_s + (config.horizon + extra_knots) * config.sample_time_s
+    return WindowedReference.derivative_rows(traj, span, dt_s=config.sample_time_s / 20.0)
 
 
 __all__ = ["MPC", "ControllerConfig", "StepResult", "initial_sequence", "mpc_from_config"]

@@ -441,13 +441,19 @@ class WindowedReference(TabulatedReference):
 
     def __init__(self, traj: Trajectory, params: VehicleParams, kind: str, duration_s: float,
                  dt_s: float = 0.005, t0_s: float = 0.0, tables: str = "both", horizon_s: float = 4.2,
-                 shift_paper_m=None):
+                 shift_paper_m=None, rows_source=None):
         _check_kind_tables(kind, tables)
         rows = int(round(duration_s / dt_s)) + 1
         if rows < 2:
             raise ValueError("reference table needs >= 2 rows of 12 states and 4 inputs")
         self._setup(t0_s, dt_s, rows, kind, params)
         self.traj = traj
+        # rows_source: the derivative rows of this grid, computed once (``derivative_rows``) and
+        # shared by the windows of one trajectory (a campaign's flights of one mission): the same
+        # numbers as computed here piece by piece, without computing them again
+        if rows_source is not None and rows_source.shape != (rows, DERIV_COLUMNS):
+            raise ValueError(f"rows_source must hold ({rows}, {DERIV_COLUMNS}) rows, got {rows_source.shape}")
+        self._source = rows_source
         self._params = params
         shift = None if shift_paper_m is None else np.asarray(shift_paper_m, dtype=float)
         self._shift = shift.copy() if shift is not None and np.any(shift) else None
@@ -468,6 +474,13 @@ class WindowedReference(TabulatedReference):
         self._compute(0, min(self._rows, self._horizon_rows + self.PIECE_ROWS))
         if self.undefined_rows:
             raise ValueError("flatness reference: thrust direction undefined (free fall or horizontal thrust)")
+
+    @staticmethod
+    def derivative_rows(traj: Trajectory, duration_s: float, dt_s: float = 0.005, t0_s: float = 0.0) -> np.ndarray:
+        """Every derivative row of the grid a window of these arguments holds, in one table (its
+        ``rows_source``): the rows ``_compute`` makes (same times t0 + i dt, same vectorized code)."""
+        rows = int(round(duration_s / dt_s)) + 1
+        return np.ascontiguousarray(derivative_table(traj, t0_s + dt_s * np.arange(0, rows)))
 
     @property
     def xd(self):
@@ -559,8 +572,11 @@ class WindowedReference(TabulatedReference):
         """Table rows i_from .. i_to - 1 (just after the held ones) from the trajectory, as ``tabulate``
         computes them."""
         j0, j1 = i_from - self._base, i_to - self._base
-        t = self.t0_s + self.dt_s * np.arange(i_from, i_to)
-        D = np.ascontiguousarray(derivative_table(self.traj, t))
+        if self._source is not None:
+            D = self._source[i_from:i_to]
+        else:
+            t = self.t0_s + self.dt_s * np.arange(i_from, i_to)
+            D = np.ascontiguousarray(derivative_table(self.traj, t))
         if self._states:
             X, U = self._X[j0:j1], self._U[j0:j1]
             X[:] = 0.0
