@@ -658,10 +658,7 @@ class ILQRSolver:
     def result(self, t0: float) -> SolveResult:
         """The SolveResult of the kernel's last run (stats), timed from perf_counter t0."""
         st = self.stats.tolist()
-        return SolveResult(
-            xs=self.xs, us=self.us, K=self.K, kff=self.kff, cost=st[S_COST],
-            cost_initial=st[S_COST0], iterations=int(st[S_ITERS]),
-            status=_STATUSES[int(st[S_STATUS])], max_violation=st[S_VIOL],
-            solve_time_s=time.perf_counter() - t0, gamma=st[S_GAMMA],
-            line_search_tries=int(st[S_LS_TRIES]), accepted_steps=int(st[S_ACCEPTED]),
-            al_updates=int(st[S_AL_UPDATES]))
+        return SolveResult(  # positional (the fields' order): cheaper than keywords every tick
+            self.xs, self.us, self.K, self.kff, st[S_COST], st[S_COST0], int(st[S_ITERS]),
+            _STATUSES[int(st[S_STATUS])], st[S_VIOL], time.perf_counter() - t0, st[S_GAMMA],
+            int(st[S_LS_TRIES]), int(st[S_ACCEPTED]), int(st[S_AL_UPDATES]))

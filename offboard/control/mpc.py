@@ -288,6 +288,10 @@ class MPC:
             self.estimator = DisturbanceEstimator(params, est, self.T,
                                                   rotation="telemetry" if interface == "attitude_rate" else "model")
         self._lead = bool(est.enabled and est.compensate_latency)
+        s = self.solver  # _replan's workspace arguments around cfg (the arrays are allocated once)
+        self._ws_head = (s.x0, s.xs, s.us, s.xr, s.ur, s.q, s.r, s.qf, s.tau, s.umin, s.umax, s.lam, s.mu, s.A, s.B,
+                         s.K, s.kff, s.xs_new, s.us_new, self._xs_fb, s.prm, s.h)
+        self._ws_tail = (s.stats, s.scratch, s.jscratch, s.bw, s.dJ)
         self.last_state_lead_s = 0.0  # the prediction span of the last step (state age + delay)
         # attitude_rate: how late the vehicle's rates follow the commanded ones (docs/solver.md)
         self.rate_lag = RateLagIdentifier(config.rate_lag) if interface == "attitude_rate" else None
@@ -375,10 +379,8 @@ class MPC:
         self._t_last = t_s
         self._t_knot0 = t_plan if self._lead else t_s
         # shift, rollout, iterations and clipping in one compiled call (s._iterate's kernel)
-        _replan(shift, elapsed, fb, self._mu0, x, s.x0, s.xs, s.us, s.xr, s.ur, s.q, s.r, s.qf, s.tau, s.umin,
-                s.umax, s.lam, s.mu, s.A, s.B, s.K, s.kff, s.xs_new, s.us_new, self._xs_fb, s.prm, s.h,
-                s.cfg if max_iter is None else s.cfg_with(max_iter), s.stats, s.scratch, s.jscratch, s.bw, s.dJ,
-                u_raw, self._u_applied)
+        _replan(shift, elapsed, fb, self._mu0, x, *self._ws_head, s.cfg if max_iter is None else s.cfg_with(max_iter),
+                *self._ws_tail, u_raw, self._u_applied)
         res = s.result(t0)
         if est is not None:
             est.record_input(t_s, self._u_applied)
