@@ -229,15 +229,6 @@ def _all_finite(x):
 
 
 @njit(**JIT)
-def _clipped(u_raw, u_applied):
-    """Whether clipping changed any input (NaN-free: the solver's inputs are finite here)."""
-    for i in range(u_raw.shape[0]):
-        if u_raw[i] != u_applied[i]:
-            return True
-    return False
-
-
-@njit(**JIT)
 def _max_abs_diff(a, b):
     """np.max(np.abs(a - b)) of two inputs (a NaN gives NaN)."""
     m = abs(a[0] - b[0])
@@ -297,8 +288,6 @@ class MPC:
             self.estimator = DisturbanceEstimator(params, est, self.T,
                                                   rotation="telemetry" if interface == "attitude_rate" else "model")
         self._lead = bool(est.enabled and est.compensate_latency)
-        # attitude_rate: the estimator freezes its disturbances while the input is clipped
-        self._freeze_when_clipped = self.estimator is not None and interface == "attitude_rate"
         s = self.solver  # _replan's workspace arguments around cfg (the arrays are allocated once)
         self._ws_head = (s.x0, s.xs, s.us, s.xr, s.ur, s.q, s.r, s.qf, s.tau, s.umin, s.umax, s.lam, s.mu, s.A, s.B,
                          s.K, s.kff, s.xs_new, s.us_new, self._xs_fb, s.prm, s.h)
@@ -372,8 +361,7 @@ class MPC:
                            u_raw, self._u_applied)
             if est is not None:
                 est.record_input(t_s, self._u_applied)
-                if self._freeze_when_clipped:
-                    est.input_saturated = _clipped(u_raw, self._u_applied)
+                est.input_saturated = bool(np.any(u_raw != self._u_applied))
             return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=None)
         if est is not None:
             self.reference.fill_estimated(t_plan, self.T, s.xr, s.ur, s.prm)
@@ -397,8 +385,7 @@ class MPC:
         res = s.result(t0)
         if est is not None:
             est.record_input(t_s, self._u_applied)
-            if self._freeze_when_clipped:
-                est.input_saturated = _clipped(u_raw, self._u_applied)
+            est.input_saturated = bool(np.any(u_raw != self._u_applied))
         return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=res)
 
     def _due(self, t_s: float) -> bool:
