@@ -97,44 +97,6 @@ def test_open_loop_converges_to_constant_disturbances(params, rotation):
         assert est.counts["rejected"] == 0 and est.counts["resets"] == 0
 
 
-@pytest.mark.parametrize("rotation", ["model", "telemetry"])
-def test_clipped_input_freezes_the_disturbances_with_attitude_rate_only(params, rotation):
-    """Open loop on the model, 50 Hz samples: the truth's force (0.5, -0.4, 0) N turns into
-    (-0.3, 0.2, 0) N at 1 s, and the inputs from 1 s to 2 s are reported clipped. attitude_rate
-    (telemetry): the estimates do not move while clipped (the vehicle's own desaturation acts, not
-    the recorded input), then learn the new force (within 0.1 N by 3.5 s); actuator (model): the
-    clipped input is what acts, the flag changes nothing (bit for bit)."""
-    def run(flag):
-        est = DisturbanceEstimator(params, ControllerConfig.load().estimation, 0.1, rotation=rotation)
-        x = np.zeros(NX)
-        x[2] = 5.0
-        held, moved_while_clipped = None, False
-        for k in range(176):
-            t = k * 0.02
-            plant = disturbed(params, 0.02, force=(0.5, -0.4, 0.0) if t < 1.0 else (-0.3, 0.2, 0.0))
-            u = np.full(NU, params.u_hover * (1.0 + 0.1 * math.sin(2.0 * t)))
-            est.update(x, t)
-            if held is not None and 1.0 <= t < 2.0:
-                moved_while_clipped |= not np.array_equal(est.force_world_n, held)
-            est.record_input(t, u)
-            est.input_saturated = flag and 1.0 <= t < 2.0
-            if held is None and est.input_saturated:
-                held = est.force_world_n.copy()
-            x = plant.step(x, u)
-        return est, held, moved_while_clipped
-
-    plain, _, _ = run(False)
-    clipped, held, moved = run(True)
-    assert np.linalg.norm(plain.force_world_n[:2] - [-0.3, 0.2]) < 0.1
-    if rotation == "telemetry":
-        assert held is not None and np.linalg.norm(held[:2] - [0.5, -0.4]) < 0.1 and not moved
-        assert np.linalg.norm(clipped.force_world_n[:2] - [-0.3, 0.2]) < 0.1
-    else:
-        assert held is None  # the flag is refused: never saturated
-        assert np.array_equal(clipped.force_world_n, plain.force_world_n)
-        assert np.array_equal(clipped.x, plain.x)
-
-
 def test_open_loop_converges_with_the_shipped_noise(params):
     """The shipped (EKF-output level) noise 2 cm / 5 cm/s / 0.01 rad / 0.05 rad/s and R from the
     config: after 2 s, s within 3 % and the horizontal force the model sees within 25 % of |f_h|

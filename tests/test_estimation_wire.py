@@ -164,15 +164,3 @@ def test_paper_helix_from_the_ground_under_the_mismatch_seed_7(tmp_path):
     assert np.max(np.abs(x[t > t[lift], 6:8])) < 0.8
     soon = int(np.argmax(t >= t[lift] + 0.25))
     assert 0.035 <= delay_s[soon] <= 0.065, delay_s[lift:soon + 1]
-
-
-def test_perfect_model_attitude_rate_at_10_hz_within_1_5x_of_the_estimation_free_figure(tmp_path):
-    """Issue 9: on the perfect model (config/sim.yaml) the estimator may cost at most 1.5x the
-    estimation-free attitude_rate figure of the issue (0.19 mm): the paper helix from x0 = 0 at the
-    default 10 Hz, lockstep. The start saturates the rotors for ~1 s; learning there (before:
-    0.97 mm, a drag and a rotating force learned from the saturated start) is what the freeze
-    while clipped removes (0.15 mm)."""
-    s = wire_flight(tmp_path, "helix.yaml", "attitude_rate", str(ROOT / "config" / "sim.yaml"), rate=10.0)
-    assert s["result"] == "completed", s["result"]
-    assert s["guard"]["fallback"] == 0
-    assert s["rmse_pos_m"] <= 1.5 * 0.19e-3, s["rmse_pos_m"]

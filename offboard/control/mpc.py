@@ -361,7 +361,6 @@ class MPC:
                            u_raw, self._u_applied)
             if est is not None:
                 est.record_input(t_s, self._u_applied)
-                est.input_saturated = bool(np.any(u_raw != self._u_applied))
             return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=None)
         if est is not None:
             self.reference.fill_estimated(t_plan, self.T, s.xr, s.ur, s.prm)
@@ -385,7 +384,6 @@ class MPC:
         res = s.result(t0)
         if est is not None:
             est.record_input(t_s, self._u_applied)
-            est.input_saturated = bool(np.any(u_raw != self._u_applied))
         return StepResult(u=self._u_applied.copy(), u_unclipped=u_raw, solve=res)
 
     def _due(self, t_s: float) -> bool:

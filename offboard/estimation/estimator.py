@@ -173,8 +173,6 @@ class DisturbanceEstimator:
         self.out_of_range_mask = 0
         self.update_s = 0.0           # wall time of the last update (perf_counter)
         self._pending_pdd = None
-        self._airborne = True
-        self._saturated = False
         self.reset()
 
     @staticmethod
@@ -267,26 +265,6 @@ class DisturbanceEstimator:
         disturbances and takes x from every sample (the contact holds the vehicle where the model
         would climb or tilt under the rotors); back to True, the next sample restarts x (the frozen phase's state followed
         a model that ground contact contradicts), keeping the disturbances and their covariance."""
-        self._airborne = bool(value)
-        self._set_adapt()
-
-    @property
-    def input_saturated(self) -> bool:
-        return self._saturated
-
-    @input_saturated.setter
-    def input_saturated(self, value: bool) -> None:
-        """Whether the MPC's last input was clipped at the rotor bounds. With ``attitude_rate``
-        (rotation="telemetry") the vehicle's rate loop then desaturates in its own way (PX4's mixer
-        scales the moments), so the rotation between samples is not the model's under the recorded
-        input and its thrust direction is wrong in the translational rows: the disturbances are
-        frozen as on the ground until an unclipped input. With ``actuator`` the clipped input is
-        what the rotors get: nothing is frozen."""
-        self._saturated = bool(value) and self.rotation == "telemetry"
-        self._set_adapt()
-
-    def _set_adapt(self) -> None:
-        value = self._airborne and not self._saturated
         if value and self.SC[ekf.SC_ADAPT] == 0.0 and self.initialized:
             self.SC[ekf.SC_RESTART_X] = 1.0
         self.SC[ekf.SC_ADAPT] = 1.0 if value else 0.0
