@@ -369,24 +369,32 @@ def test_jittered_ticks_replan_once_per_T(params, rng, rate_hz, enabled):
     assert np.sqrt(np.mean(np.square(errs))) < 0.01
 
 
+def _fly_with_delay(params, mpc, delay_s, ticks, on_tick=None):
+    """50 Hz ticks of ``mpc`` on the model's own RK4 (10 ms substeps) whose inputs act delay_s
+    after they are returned; ``on_tick(mpc)`` after every step."""
+    plant = Model(params, 0.01)
+    x = np.zeros(NX)
+    queue = [(0.0, np.full(NU, params.u_hover))]
+    u_act = queue[0][1]
+    for k in range(ticks):
+        t = 0.02 * k
+        r = mpc.step(x, t)
+        if on_tick is not None:
+            on_tick(mpc)
+        queue.append((t + delay_s, r.u.copy()))
+        for sub in range(2):
+            ts = t + 0.01 * sub
+            while queue and queue[0][0] <= ts + 1e-9:
+                u_act = queue.pop(0)[1]
+            x = plant.step(x, u_act)
+
+
 def test_delay_is_identified(params):
     """A plant whose inputs act 30 ms late (50 Hz ticks): the identified actuation delay is 30 ms,
     and 0 for a plant without delay."""
     for delay in (0.0, 0.03):
         mpc = mpc_from_config(params, ControllerConfig.load(), Helix(), 12.0)
-        plant = Model(params, 0.01)
-        x = np.zeros(NX)
-        queue = [(0.0, np.full(NU, params.u_hover))]
-        u_act = queue[0][1]
-        for k in range(600):
-            t = 0.02 * k
-            r = mpc.step(x, t)
-            queue.append((t + delay, r.u.copy()))
-            for sub in range(2):
-                ts = t + 0.01 * sub
-                while queue and queue[0][0] <= ts + 1e-9:
-                    u_act = queue.pop(0)[1]
-                x = plant.step(x, u_act)
+        _fly_with_delay(params, mpc, delay, 600)
         assert mpc.estimator.actuation_delay_s == pytest.approx(delay, abs=1e-9)
 
 
@@ -397,21 +405,9 @@ def test_delay_is_identified_at_the_first_large_input_change(params):
     every tick (no early switch on weak evidence)."""
     for delay in (0.0, 0.03):
         mpc = mpc_from_config(params, ControllerConfig.load(), Helix(), 2.0)
-        plant = Model(params, 0.01)
-        x = np.zeros(NX)
-        queue = [(0.0, np.full(NU, params.u_hover))]
-        u_act = queue[0][1]
         used = []
-        for k in range(int(round(0.2 / 0.02)) + 1):
-            t = 0.02 * k
-            r = mpc.step(x, t)
-            used.append(mpc.estimator.actuation_delay_s)
-            queue.append((t + delay, r.u.copy()))
-            for sub in range(2):
-                ts = t + 0.01 * sub
-                while queue and queue[0][0] <= ts + 1e-9:
-                    u_act = queue.pop(0)[1]
-                x = plant.step(x, u_act)
+        _fly_with_delay(params, mpc, delay, int(round(0.2 / 0.02)) + 1,
+                        on_tick=lambda m: used.append(m.estimator.actuation_delay_s))
         if delay == 0.0:
             assert max(used) == 0.0, used
         else:
