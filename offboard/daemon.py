@@ -20,6 +20,7 @@ import numpy as np
 
 from offboard.config import ConfigError, Section, default_config_dir, load_yaml
 from offboard.control.mpc import MPC, ControllerConfig, tabulate_for
+from offboard.control.ground import touchdown_time_s
 from offboard.flight.checks import VehiclePreflight
 from offboard.flight.command import CommandStage, FaultInjector
 from offboard.flight.core import SENDING, DecisionCore
@@ -183,6 +184,7 @@ class Flight:
         self.clock = clock or link.clock
         self.reference = tabulate_for(params, ctrl, trajectory, self.duration_s, extra_knots=2)
         self.mpc = MPC(params, ctrl, self.reference, interface=cfg.interface)
+        self.touchdown_s = touchdown_time_s(self.reference, self.duration_s)  # a landing's end: rotors idle
         self.mpc.warm_up()
         # Everything allocated so far (numba, numpy, the reference) lives for the whole flight: move it
         # out of the cyclic collector's reach, so a full collection never scans it during a tick.
@@ -288,6 +290,7 @@ class Flight:
     def _start_mission(self, now: float, x) -> None:
         self.origin = MissionOrigin.at_first_tick(now, x)
         self.estimator_feed.origin = self.origin
+        self.command.arm_touchdown(self.touchdown_s if self.link.tel.on_ground else None)
         if self.mpc.estimator is not None:  # every ODOMETRY sample feeds the estimator
             self.link.on_message = self.estimator_feed.on_message
 
@@ -295,7 +298,7 @@ class Flight:
         """One tick: estimate gates -> MPC -> decision -> setpoint (``TickLogic``) -> log row."""
         link = self.link
         d, x, u, r = self.logic.decide(x, age, fresh, now, t_m, tick_start, self.origin.z0_m, link.clock, link.tel)
-        self.logic.act(d.action, x, u, r, t_m)
+        sent_action = self.logic.act(d.action, x, u, r, t_m)
         latency_ms = compute_ms = None
         if d.action in SENDING:
             self.feed.mark_used()
@@ -304,7 +307,7 @@ class Flight:
             latency_ms = (sent - link.tel.x_received_s) * 1e3  # state received -> setpoint sent
             compute_ms = (sent - tick_start) * 1e3
             self.stats.last_latency_ms = latency_ms
-        self.recorder.row("mission", t_m, d.action, x, u, r, latency_ms, compute_ms)
+        self.recorder.row("mission", t_m, sent_action, x, u, r, latency_ms, compute_ms)
         self.recorder.check_logs()
         if self.progress is not None:
             self.progress(self, t_m, x)

@@ -231,3 +231,44 @@ def test_mission_validation_errors_reach_the_user(tmp_path, text, words):
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert p.returncode == 2
     assert str(f) in p.stderr and words in p.stderr
+
+
+def test_landing_in_wind_idles_the_rotors_at_touchdown_and_the_vehicle_stays_put(tmp_path):
+    """sim_mismatch.yaml (2.8 m/s of wind on drag, gusts, weak rotors, telemetry noise): after the
+    land segment's touchdown the rotors idle (logged ``idle``, zero thrust) instead of holding the
+    weight on the ground, where the wind slid the vehicle (a lemniscate: 10 cm in its last second)."""
+    from offboard.control.ground import touchdown_time_s
+    from offboard.runlog import load_samples
+    m = load_mission(MISSIONS / "takeoff_hover_land.yaml")
+    params = VehicleParams.load()
+    ctrl = ControllerConfig.load()
+    cfg = DaemonConfig.load().with_(interface="attitude_rate", rate_hz=50.0, lockstep=True, log_dir=str(tmp_path),
+                                    plots=False)
+    with SimProcess(lockstep=True, step_s=0.02, extra_args=["--config", str(ROOT / "config" / "sim_mismatch.yaml"),
+                                                            "--seed", "2"]) as sim:
+        s = fly(cfg.with_(connect=sim.connect_url), ctrl, params, m.trajectory(), m.duration_s, m.name,
+                geofence=m.geofence, start_ned_m=m.start_ned_m)
+    assert s["result"] == "completed", s["events"]
+    texts = [e["text"] for e in s["events"]]
+    assert any(t.startswith("touchdown at mission time") for t in texts), texts
+    assert "landed and disarmed" in texts
+    d = load_samples(Path(s["run_dir"]) / "samples.csv")
+    idle = d["action"] == "idle"
+    assert 5 <= idle.sum() and np.all(idle[np.argmax(idle):])   # idle from touchdown to the mission's end
+    t_idle = d["t_mission_s"][idle]
+    # the descent's last 5 cm: the reference of this mission lands at rest at its start height
+    from offboard.control.mpc import tabulate_for
+    t_td = touchdown_time_s(tabulate_for(params, ctrl, m.trajectory(), m.duration_s, extra_knots=2), m.duration_s)
+    assert t_td is not None and t_td - 0.05 <= t_idle[0] <= m.duration_s
+    u = np.stack([d[f"u{i}"] for i in range(4)], 1)[idle]
+    assert np.all(u == params.u_min)
+    rest = idle & (d["t_mission_s"] >= t_idle[0] + 0.2)   # the last centimetre of the fall is over
+    xy = np.stack([d["x0"], d["x1"]], 1)[rest]
+    z = d["x2"][rest]
+    assert rest.sum() >= 20
+    # means of 10 samples: the telemetry's 2 mm noise averages to 0.6 mm per axis
+    drift_m = float(np.linalg.norm(xy[-10:].mean(axis=0) - xy[:10].mean(axis=0)))
+    print(f"touchdown at {t_idle[0]:.2f} s (reference's last 5 cm from {t_td:.2f} s), "
+          f"{idle.sum()} idle ticks, drift {drift_m * 1e3:.1f} mm, height mean {z.mean() * 1e3:.1f} max {z.max() * 1e3:.1f} mm")
+    assert drift_m < 0.005                                        # no sliding in the wind
+    assert abs(float(z.mean())) < 0.002 and float(np.max(np.abs(z))) < 0.012   # resting: no hop

@@ -338,3 +338,21 @@ def test_random_waypoints_property(params):
     flown_within_limits()
     print("random waypoint sets:", {k: outcomes.count(k) for k in ("flown", "refused")})
     assert outcomes.count("flown") >= 0.5 * len(outcomes), outcomes
+
+
+def test_touchdown_time_is_the_landing_reference_s_last_5_cm_and_none_without_a_landing():
+    from offboard.control.ground import TOUCHDOWN_MARGIN_M, touchdown_time_s
+    from offboard.control.mpc import ControllerConfig, tabulate_for
+    from offboard.model.params import VehicleParams
+    params, ctrl = VehicleParams.load(), ControllerConfig.load()
+    root = Path(__file__).resolve().parents[1] / "config" / "missions"
+    m = load_mission(root / "takeoff_hover_land.yaml")
+    ref = tabulate_for(params, ctrl, m.trajectory(), m.duration_s, extra_knots=2)
+    t = touchdown_time_s(ref, m.duration_s)
+    land = m.segments[-1]
+    assert land.type == "land" and land.t_start_s < t < m.duration_s
+    z_end = float(ref.state_at(m.duration_s)[2])
+    assert float(ref.state_at(t)[2]) - z_end < TOUCHDOWN_MARGIN_M <= float(ref.state_at(t - 0.04)[2]) - z_end
+    # the paper helix ends climbing at 1 m/s: no touchdown
+    h = load_mission(root / "helix.yaml")
+    assert touchdown_time_s(tabulate_for(params, ctrl, h.trajectory(), h.duration_s, extra_knots=2), h.duration_s) is None

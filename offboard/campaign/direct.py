@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.campaign.metrics import Trace
+from offboard.control.ground import touchdown_time_s
 from offboard.flight.checks import VehiclePreflight
 from offboard.flight.command import CommandStage, FaultInjector
 from offboard.flight.core import SENDING, DecisionCore
@@ -510,6 +511,7 @@ def fly_direct(sim_cfg, ctrl_spec, model, daemon_cfg, reference, duration_s: flo
         why = confirm("armed", lambda: tel.armed)
         if why:
             return finish(why)
+    touchdown_s = touchdown_time_s(reference, duration_s)   # a landing's end: rotors idle
     origin = None
     xw = np.zeros((2, 12))
     uw = np.zeros((1, 4))
@@ -525,6 +527,7 @@ def fly_direct(sim_cfg, ctrl_spec, model, daemon_cfg, reference, duration_s: flo
             if origin is None:
                 origin = MissionOrigin.at_first_tick(now, x)
                 feed.origin = origin
+                command.arm_touchdown(touchdown_s if tel.on_ground else None)
                 state["mission_start_s"] = now
                 if mpc.estimator is not None:   # every ODOMETRY sample feeds the estimator
                     link.on_message = feed.on_message

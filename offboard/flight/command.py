@@ -5,6 +5,8 @@ import logging
 
 import numpy as np
 
+from offboard.control.ground import on_start_ground
+
 
 class FaultInjector:
     """``testing:`` in daemon.yaml (docs/reliability.md): NaN commands and reported solver
@@ -44,17 +46,32 @@ class FaultInjector:
 
 class CommandStage:
     """Runs the MPC on a state the guard may pass: estimator inputs, the interface's ground rule,
-    solve statistics; a failed or raising solve resets the MPC (the guard then hovers)."""
+    solve statistics; a failed or raising solve resets the MPC (the guard then hovers). After the
+    touchdown of a landing (``arm_touchdown``) the rotors idle: ``touched_down``, no more solves."""
 
     def __init__(self, mpc, sender, feed, stats, event):
         self.mpc, self.sender, self.feed, self.stats = mpc, sender, feed, stats
         self.event = event
+        self.touchdown_s = None     # mission time from which a resting vehicle has landed (None: never)
+        self.touched_down = False
+
+    def arm_touchdown(self, touchdown_s: float | None) -> None:
+        """At the mission's first tick: ``control.ground.touchdown_time_s`` of the reference when the
+        vehicle starts on the ground (ON_GROUND), else None (a mission started in the air never idles)."""
+        self.touchdown_s = touchdown_s
+        self.touched_down = False
 
     def compute(self, x, t_m: float, z0_m):
         """(u, MPC step result or None, solve_failed)."""
         mpc, st = self.mpc, self.stats
         u = r = None
         solve_failed = False
+        if self.touched_down or (self.touchdown_s is not None and t_m >= self.touchdown_s
+                                 and on_start_ground(x, z0_m)):
+            if not self.touched_down:
+                self.touched_down = True
+                self.event(f"touchdown at mission time {t_m:.2f} s: rotors idle for the rest of the mission")
+            return np.full(4, self.sender.params.u_min), None, False
         try:
             est = mpc.estimator
             if est is not None:

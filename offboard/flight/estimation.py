@@ -5,7 +5,6 @@ import logging
 import math
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.estimation import group_names
 from offboard.guard import estimate_problem
@@ -140,7 +139,7 @@ class EstimatorFeed:
             return False
         h = float(x[2]) - self.origin.z0_m
         still = abs(float(x[5])) < 0.1
-        return still and (h < 0.05 or (self.link.tel.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND and h < 0.1))
+        return still and (h < 0.05 or (self.link.tel.on_ground and h < 0.1))
 
     def on_message(self, m) -> None:
         """The link's message hook: every accepted ODOMETRY is fused with its time stamp."""

@@ -22,6 +22,7 @@ class FlightStats:
     solver_failures: int = 0
     late_dropped: int = 0          # setpoints not sent because the state aged past stale_state_s
     held_after_silence: int = 0    # ticks not sent after >= COM_OF_LOSS_T of silence, until a new HEARTBEAT
+    commands_refused: int = 0      # MPC commands the encoder refused (out of range): the hover went out instead
     injected: dict = field(default_factory=lambda: {"non_finite": 0, "solver_failure": 0})
     events: list = field(default_factory=list)
 
@@ -37,11 +38,11 @@ class FlightRecorder:
         self._tlog_alerted = False
         self._csv_alerted = False
 
-    def row(self, phase, t_m, action, x, u, r, latency_ms=None, compute_ms=None) -> None:
+    def row(self, phase, t_m, action: str, x, u, r, latency_ms=None, compute_ms=None) -> None:
         xr = self.reference.state_at(t_m)  # a buffer the next call reuses: formatted below
         xs = x if x is not None else np.full(NX, np.nan)
         solved = r is not None and r.solve is not None
-        self.runlog.row([f"{self.time_s():.6f}", f"{t_m:.6f}", phase, action.value, int(solved),
+        self.runlog.row([f"{self.time_s():.6f}", f"{t_m:.6f}", phase, action, int(solved),
                          f"{r.solve.solve_time_s * 1e3:.4f}" if solved else "",
                          r.solve.status.name if solved else "",
                          "" if latency_ms is None else f"{latency_ms:.4f}",
@@ -78,7 +79,8 @@ def flight_summary(f) -> dict:
          "ticks": st.ticks, "setpoints_sent": st.setpoints_sent, "overruns": st.overruns,
          "tick_late_ms_max": None if f.cfg.lockstep else round(f.schedule.worst_late_s * 1e3, 3),
          "solves": st.solves, "solver_failures": st.solver_failures, "clipped_ticks": st.clipped,
-         "late_dropped": st.late_dropped, "held_after_silence": st.held_after_silence, "injected": dict(st.injected),
+         "late_dropped": st.late_dropped, "held_after_silence": st.held_after_silence,
+         "commands_refused": st.commands_refused, "injected": dict(st.injected),
          "guard": dict(f.guard.counts), "guard_faults": dict(f.guard.faults),
          "link": delta(f.link.counts, f.link_counts0), "tx_by_type": delta(f.link.tx_by_type, f.tx0),
          "rx_by_type": delta(f.link.rx_by_type, f.rx0), "preflight": dict(f.preflight_result),

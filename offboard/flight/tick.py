@@ -43,14 +43,25 @@ class TickLogic:
             raise FlightAborted(d.abort)
         return d, x, u, r
 
-    def act(self, action: Action, x, u, r, t_m: float) -> None:
-        """Send what the decision says; the MPC learns what was applied instead of its command."""
+    def act(self, action: Action, x, u, r, t_m: float) -> str:
+        """Send what the decision says; the MPC learns what was applied instead of its command.
+        Returns the log's action: the decision's, "idle" after touchdown, "hover" when the encoder
+        refused the MPC's command."""
         mpc = self.mpc
+        if action is Action.PASS and self.command.touched_down:
+            self.sender.send_idle(x)   # landed: zero thrust, level, no rates (no solve ran)
+            return "idle"
         if action is Action.PASS:
             if not self.sender.send_command(u, lambda: mpc.rate_target(t_m, self.period_s)):
+                # the encoder refused the command (out of range: a diverged plan): the guard's hover
+                # goes out instead of nothing (silence ends in PX4's offboard-loss failsafe), and the
+                # plan is forgotten
                 mpc.rate_command_not_sent()
-                if r is not None:
-                    mpc.discard_applied()
+                self.sender.stats.commands_refused += 1
+                sent_u = self.sender.send_hover(self.guard, x, lambda rates_frd: mpc.rate_command_replaced(t_m, rates_frd))
+                self.estimator_feed.note_applied(r, t_m, sent_u)
+                mpc.reset()
+                return Action.HOVER.value
         elif action is Action.HOVER:
             sent_u = self.sender.send_hover(self.guard, x, lambda rates_frd: mpc.rate_command_replaced(t_m, rates_frd))
             self.estimator_feed.note_applied(r, t_m, sent_u)
@@ -60,3 +71,4 @@ class TickLogic:
             raise FlightAborted(f"guard fallback: {self.guard.fallback_reason}")
         elif r is not None:  # SILENT: nothing went out on a stale state; the previous input keeps acting
             mpc.discard_applied()
+        return action.value

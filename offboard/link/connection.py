@@ -239,6 +239,11 @@ class Telemetry:
     def mode(self) -> str:
         return px4.mode_name(self.custom_mode)
 
+    @property
+    def on_ground(self) -> bool:
+        """EXTENDED_SYS_STATE said ON_GROUND (PX4's land detector: up to ~1 s late)."""
+        return self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
 
 # COMMAND_LONG resend policy: a command fails only if all tries lose the command or its ACK; at 20 % loss
 # each way one try fails with 1 - 0.8**2 = 0.36, eight with 0.36**8 ~ 3e-4 (4 s on a dead link)
