@@ -288,11 +288,13 @@ class SimBridge:
         """Measured state (``Simulation.obs``)."""
         return self.sim.obs()
 
-    def emit_streams(self, lockstep_step: bool = False) -> None:
-        """Send every due stream at the current sim time; after a lockstep step also the step
-        streams (ATTITUDE_QUATERNION, LOCAL_POSITION_NED, then ODOMETRY last). HEARTBEAT is a
-        stream like the others (1 Hz of sim time): as PX4's, no extra one on a mode or arming change."""
-        for msg in self.stream_table.due(self.t_s, lockstep_step):
+    def emit_streams(self, lockstep_step: bool = False, now_s: float | None = None) -> None:
+        """Send every due stream at the current sim time (or ``now_s``, a time within the current
+        physics step: real time); after a lockstep step also the step streams (ATTITUDE_QUATERNION,
+        LOCAL_POSITION_NED, then ODOMETRY last). HEARTBEAT is a stream like the others (1 Hz of sim
+        time): as PX4's, no extra one on a mode or arming change."""
+        step = None if now_s is None else self.steps
+        for msg in self.stream_table.due(self.t_s if now_s is None else now_s, lockstep_step, step):
             self.wire.broadcast(msg)
 
     def _drive_lockstep(self, n_steps: int) -> None:
@@ -333,8 +335,13 @@ class SimBridge:
             if due > done:
                 self.advance(due - done)
                 done = due
-                self.emit_streams()
-            wait = wall0 + (done + 1) * dt - self.clock()
+            # each stream on its own schedule, between physics steps too, with the newest state (as
+            # PX4's mavlink module sends the latest estimate when a stream is due): a 200 Hz ODOMETRY
+            # of a 250 Hz physics loop arrives every 5 ms, not at 4 / 8 ms
+            step_wall = wall0 + done * dt
+            self.emit_streams(now_s=self.t_s + min(max(self.clock() - step_wall, 0.0), dt))
+            stream_wall = step_wall + (self.stream_table.next_due_s(self.steps) - self.t_s)
+            wait = min(step_wall + dt, stream_wall) - self.clock()
             self.wire.poll(max(0.0, min(wait, 0.05)), self.dispatch)
 
     def _serve_lockstep(self, stop: threading.Event) -> None:

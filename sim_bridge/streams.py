@@ -21,15 +21,22 @@ class Stream:
         self.default_hz = rate_hz
         self.interval_s = 1.0 / rate_hz if rate_hz > 0 else 0.0
         self.next_s = 0.0
+        self.last_step = -1
         self.build = build
 
     def set_interval(self, interval_s: float) -> None:
         self.interval_s = interval_s
         self.next_s = 0.0
 
-    def update(self, now_s: float) -> bool:
+    def update(self, now_s: float, step: int | None = None) -> bool:
+        """``step``: the physics step of the state a message would carry; a stream already sent
+        with that state waits for the next one (a rate above the physics rate is capped at it)."""
         if self.interval_s <= 0.0 or now_s + 1e-9 < self.next_s:
             return False
+        if step is not None:
+            if step == self.last_step:
+                return False
+            self.last_step = step
         self.next_s = max(self.next_s + self.interval_s, now_s - self.interval_s)
         return True
 
@@ -45,16 +52,22 @@ class StreamTable:
         self.by_id = {s.msg_id: s for s in self.by_name.values()}
         self._autopilot_version = telemetry.autopilot_version
 
-    def due(self, now_s: float, lockstep_step: bool = False) -> list:
-        """Messages due at ``now_s``; after a lockstep step the step streams follow, always, in
-        STEP_STREAMS order (ODOMETRY last: it marks the end of the step)."""
+    def due(self, now_s: float, lockstep_step: bool = False, step: int | None = None) -> list:
+        """Messages due at ``now_s`` (``step``: see ``Stream.update``); after a lockstep step the step
+        streams follow, always, in STEP_STREAMS order (ODOMETRY last: it marks the end of the step)."""
         out = [s.build() for s in self.by_name.values()
-               if not (lockstep_step and s.name in STEP_STREAMS) and s.update(now_s)]
+               if not (lockstep_step and s.name in STEP_STREAMS) and s.update(now_s, step)]
         if lockstep_step:
             for name in STEP_STREAMS:
                 self.by_name[name].update(now_s)
                 out.append(self.by_name[name].build())
         return out
+
+    def next_due_s(self, step: int) -> float:
+        """The earliest time a stream not yet sent with physics step ``step``'s state is due (inf
+        when none: the next step is the next event)."""
+        return min((st.next_s for st in self.by_name.values() if st.interval_s > 0.0 and st.last_step != step),
+                   default=math.inf)
 
     def idle_repeat(self) -> list:
         """While lockstep time is frozen: HEARTBEAT and the step streams again, same time stamps."""

@@ -124,7 +124,10 @@ def test_ekf_reset_mid_flight_no_setpoint_from_the_jump_then_replan(tmp_path):
     assert len(hover) == 1  # exactly the reset's tick ...
     k = int(hover[0])
     assert d["replanned"][m][k] == 0  # ... and nothing computed on the jump
-    assert np.all(d["action"][m][k + 1:] == "pass") and np.all(d["replanned"][m][k + 1:k + 20] == 1)
+    after = d["action"][m][k + 1:]
+    n_pass = int(np.argmax(after != "pass")) if np.any(after != "pass") else len(after)
+    assert n_pass > 20 and np.all(after[n_pass:] == "idle")  # the MPC's commands, then the touchdown's idle
+    assert np.all(d["replanned"][m][k + 1:k + 20] == 1)
     x = np.stack([d[f"x{i}"] for i in range(12)], 1)[m]
     assert np.abs(np.diff(x[:, 0])).max() < 0.1  # the logged (mission-frame) state has no jump
     assert np.degrees(np.abs(x[k:, 6:8]).max()) < 5.0 and np.linalg.norm(x[k:, 3:6], axis=1).max() < 1.1

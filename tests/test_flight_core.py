@@ -169,6 +169,47 @@ def test_schedule_keeps_its_grid_under_jittered_state_arrivals():
     assert sched.next_tick_s == pytest.approx(201 * P)
 
 
+def _tick_ages(phase_s: float, arrival_times: bool, period_s: float = 0.01, stream_s: float = 0.005):
+    """Ticks of a 100 Hz schedule fed by a 200 Hz stream (phase_s after the grid): the age of the
+    state each tick answers (the daemon's loop latency less compute)."""
+    sched = TickSchedule(period_s)
+    arrivals = phase_s + stream_s * np.arange(4000)
+    ages, i, last_used, now = [], 0, -1.0, 0.0
+    while now < 10.0:
+        while i < len(arrivals) and arrivals[i] <= now + 1e-12:
+            i += 1
+        newest = arrivals[i - 1] if i else -1.0
+        if sched.due(now, newest > last_used, newest if (arrival_times and i) else None):
+            assert not sched.start(now)
+            if i:
+                ages.append(now - newest)
+            last_used = newest
+        else:
+            now += max(min(sched.poll_s(now), arrivals[i] - now if i < len(arrivals) else 1.0), 1e-5)
+    return np.array(ages[10:]), sched
+
+
+@pytest.mark.parametrize("phase_s", [0.0004, 0.0021, 0.0037, 0.0049])
+def test_schedule_answers_a_fast_stream_at_once_whatever_the_phase(phase_s):
+    """Telemetry at twice the tick rate: without arrival times the early start fires at the
+    window's opening on the state that came before it, so the age is the phase between the clocks
+    (up to 5 ms at 100 Hz); with them the tick waits for the state due inside the window."""
+    old, _ = _tick_ages(phase_s, arrival_times=False)
+    new, sched = _tick_ages(phase_s, arrival_times=True)
+    assert sched.stream_interval_s == pytest.approx(0.005, rel=1e-6)
+    assert np.max(new) < 1e-4                       # every tick on a state that just arrived
+    assert np.median(old) == pytest.approx(0.005 - phase_s, abs=2e-4)   # the phase (the old rule)
+    assert len(new) == pytest.approx(len(old), abs=2)  # the same rate: 100 ticks per second
+
+
+def test_schedule_does_not_wait_for_a_state_due_after_the_grid_instant():
+    """A stream as slow as the ticks (100 Hz) arriving 2 ms after the grid: the state came before
+    the early window and the next is due after the grid instant, so the tick starts at the window
+    (age 3 ms), as before, not at the grid (age 8 ms)."""
+    ages, _ = _tick_ages(0.002, arrival_times=True, stream_s=0.01)
+    assert np.max(ages) == pytest.approx(0.003, abs=2e-4)
+
+
 def test_schedule_overrun_skips_the_missed_ticks():
     sched = TickSchedule(P)
     assert sched.due(0.0, False) and not sched.start(0.0)

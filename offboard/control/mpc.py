@@ -467,9 +467,13 @@ class MPC:
         fractional shifts (and the estimator's update and prediction)."""
         x = np.zeros(NX)
         for t in (0.0, 0.5 * self.T, self.T, 2.3 * self.T):
-            self.step(x, t)
+            self.step(x, t).clip_amount
         self.plan_state(0.5 * self.T)
         if self.estimator is not None:
+            # a sample no tick uses (the daemon fuses every ODOMETRY): the update's own entry point,
+            # else its first call in flight loads it from numba's cache (16 ms, a 100 Hz overrun)
+            self.observe(x, 2.5 * self.T)
+            self.estimator.predict(2.6 * self.T)
             self.estimator.reset()
         if self.rate_lag is not None:
             self.rate_lag.reset()

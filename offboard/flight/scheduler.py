@@ -2,8 +2,12 @@
 
 Real time: ticks keep a fixed grid (next += period), but a tick may start up to half a period early
 when a state not yet used arrives, so that the setpoint answers the newest state at once (latency =
-compute time, not the phase between two clocks). A tick more than one period late is an overrun:
-the grid skips the missed ticks and keeps the rate. Lockstep: one tick per new vehicle time step.
+compute time, not the phase between two clocks). A state that arrived before that window does not
+start the tick when the next one is expected before the grid instant (the stream's interval,
+measured): with telemetry at twice the tick rate the tick would otherwise lock to the window's
+opening and answer a state as old as the phase between the two clocks (0-5 ms at 100 Hz). A tick
+more than one period late is an overrun: the grid skips the missed ticks and keeps the rate.
+Lockstep: one tick per new vehicle time step.
 """
 from __future__ import annotations
 
@@ -17,16 +21,31 @@ class TickSchedule:
         self.period_s = float(period_s)
         self.next_tick_s: float | None = None
         self.worst_late_s = 0.0  # the latest a tick started after its grid instant
+        self._arrival_s: float | None = None   # the newest state's arrival seen
+        self.stream_interval_s: float | None = None   # states' inter-arrival time (smoothed)
 
     def restart(self) -> None:
         """A new schedule starts with the next tick (the mission's own)."""
         self.next_tick_s = None
         self.worst_late_s = 0.0
 
-    def due(self, now_s: float, fresh: bool) -> bool:
+    def due(self, now_s: float, fresh: bool, arrived_s: float | None = None) -> bool:
+        """``fresh``: a state not yet answered; ``arrived_s``: when the newest state arrived (our clock)."""
         if self.next_tick_s is None:
             self.next_tick_s = now_s
-        return now_s >= self.next_tick_s or (fresh and now_s >= self.next_tick_s - 0.5 * self.period_s)
+        if arrived_s is not None and arrived_s != self._arrival_s:
+            if self._arrival_s is not None and arrived_s > self._arrival_s:
+                dt = arrived_s - self._arrival_s
+                self.stream_interval_s = dt if self.stream_interval_s is None else 0.9 * self.stream_interval_s + 0.1 * dt
+            self._arrival_s = arrived_s
+        if now_s >= self.next_tick_s:
+            return True
+        window = self.next_tick_s - 0.5 * self.period_s
+        if not fresh or now_s < window:
+            return False
+        if arrived_s is None or arrived_s >= window or self.stream_interval_s is None:
+            return True
+        return arrived_s + self.stream_interval_s > self.next_tick_s  # else the next one comes in time
 
     def poll_s(self, now_s: float) -> float:
         """How long to poll the link before the tick may be due (early window or deadline)."""
@@ -99,7 +118,7 @@ class TickWaiter:
         while True:
             link.heartbeat_if_due()
             now = link.clock()
-            if sched.due(now, self.feed.fresh()):
+            if sched.due(now, self.feed.fresh(), link.tel.x_received_s):
                 break
             link.poll(sched.poll_s(now))
         link.poll(0.0)
