@@ -272,3 +272,35 @@ def test_landing_in_wind_idles_the_rotors_at_touchdown_and_the_vehicle_stays_put
           f"{idle.sum()} idle ticks, drift {drift_m * 1e3:.1f} mm, height mean {z.mean() * 1e3:.1f} max {z.max() * 1e3:.1f} mm")
     assert drift_m < 0.005                                        # no sliding in the wind
     assert abs(float(z.mean())) < 0.002 and float(np.max(np.abs(z))) < 0.012   # resting: no hop
+
+
+def test_a_command_the_encoder_refuses_sends_the_guard_s_hover_not_silence(tmp_path):
+    """Weights ten times stiffer than Table 1's on the paper helix's 1.4 m entry jump (a mismatched
+    truth): the plan diverges and asks for body rates beyond the encoder's 20 rad/s. Each refused
+    command is replaced by the guard's hover (logged ``hover``, counted in ``commands_refused``),
+    never by silence: before, nothing went out, PX4's offboard loss loomed and the lockstep vehicle
+    stopped ("no HEARTBEAT within 3 s")."""
+    from offboard.runlog import load_samples
+    m = load_mission(MISSIONS / "helix.yaml")
+    params = VehicleParams.load()
+    ctrl = ControllerConfig.load()
+    ctrl = ctrl.with_(q_diag=[1000.0] * 3 + [1.0] * 3 + [10.0] * 3 + [1.0] * 3)
+    cfg = DaemonConfig.load().with_(interface="attitude_rate", rate_hz=50.0, lockstep=True, log_dir=str(tmp_path),
+                                    plots=False)
+    with SimProcess(lockstep=True, step_s=0.02, extra_args=["--config", str(ROOT / "config" / "sim_mismatch.yaml"),
+                                                            "--seed", "1"]) as sim:
+        s = fly(cfg.with_(connect=sim.connect_url), ctrl, params, m.trajectory(), m.duration_s, m.name,
+                geofence=m.geofence, start_ned_m=m.start_ned_m)
+    texts = [e["text"] for e in s["events"]]
+    refused = [t for t in texts if t.startswith("setpoint refused by encoder")]
+    print(s["result"], s["commands_refused"], s["guard"], len(refused))
+    assert s["commands_refused"] >= 3 and len(refused) == s["commands_refused"]
+    assert not any("no setpoint sent for" in t or "no HEARTBEAT" in t for t in texts), texts
+    assert s["held_after_silence"] == 0
+    d = load_samples(Path(s["run_dir"]) / "samples.csv")
+    mission = d["phase"] == "mission"
+    # every tick of the mission sent something: the MPC's command, or the hover in its place
+    assert set(d["action"][mission]) <= {"pass", "hover", "idle", "fallback"}
+    assert int(np.sum(d["action"][mission] == "hover")) >= s["commands_refused"]
+    # a setpoint for every tick the MPC ran (SET_ATTITUDE_TARGET counted on the wire)
+    assert s["tx_by_type"]["SET_ATTITUDE_TARGET"] >= int(np.sum(mission & (d["action"] != "fallback")))
