@@ -233,31 +233,36 @@ def test_mission_validation_errors_reach_the_user(tmp_path, text, words):
     assert str(f) in p.stderr and words in p.stderr
 
 
+def mismatch_flight(tmp_path, mission_file: str, seed: int, ctrl=None):
+    """``mission_file`` flown at 50 Hz, lockstep, attitude_rate against config/sim_mismatch.yaml at
+    ``seed`` (the truth is not the model): (summary, mission, samples)."""
+    from offboard.runlog import load_samples
+    m = load_mission(MISSIONS / mission_file)
+    cfg = DaemonConfig.load().with_(interface="attitude_rate", rate_hz=50.0, lockstep=True, log_dir=str(tmp_path),
+                                    plots=False)
+    with SimProcess(lockstep=True, step_s=0.02, extra_args=["--config", str(ROOT / "config" / "sim_mismatch.yaml"),
+                                                            "--seed", str(seed)]) as sim:
+        s = fly(cfg.with_(connect=sim.connect_url), ctrl or ControllerConfig.load(), VehicleParams.load(),
+                m.trajectory(), m.duration_s, m.name, geofence=m.geofence, start_ned_m=m.start_ned_m)
+    return s, m, load_samples(Path(s["run_dir"]) / "samples.csv")
+
+
 def test_landing_in_wind_idles_the_rotors_at_touchdown_and_the_vehicle_stays_put(tmp_path):
     """sim_mismatch.yaml (2.8 m/s of wind on drag, gusts, weak rotors, telemetry noise): after the
     land segment's touchdown the rotors idle (logged ``idle``, zero thrust) instead of holding the
     weight on the ground, where the wind slid the vehicle (a lemniscate: 10 cm in its last second)."""
     from offboard.control.ground import touchdown_time_s
-    from offboard.runlog import load_samples
-    m = load_mission(MISSIONS / "takeoff_hover_land.yaml")
-    params = VehicleParams.load()
-    ctrl = ControllerConfig.load()
-    cfg = DaemonConfig.load().with_(interface="attitude_rate", rate_hz=50.0, lockstep=True, log_dir=str(tmp_path),
-                                    plots=False)
-    with SimProcess(lockstep=True, step_s=0.02, extra_args=["--config", str(ROOT / "config" / "sim_mismatch.yaml"),
-                                                            "--seed", "2"]) as sim:
-        s = fly(cfg.with_(connect=sim.connect_url), ctrl, params, m.trajectory(), m.duration_s, m.name,
-                geofence=m.geofence, start_ned_m=m.start_ned_m)
+    from offboard.control.mpc import tabulate_for
+    s, m, d = mismatch_flight(tmp_path, "takeoff_hover_land.yaml", seed=2)
+    params, ctrl = VehicleParams.load(), ControllerConfig.load()
     assert s["result"] == "completed", s["events"]
     texts = [e["text"] for e in s["events"]]
     assert any(t.startswith("touchdown at mission time") for t in texts), texts
     assert "landed and disarmed" in texts
-    d = load_samples(Path(s["run_dir"]) / "samples.csv")
     idle = d["action"] == "idle"
     assert 5 <= idle.sum() and np.all(idle[np.argmax(idle):])   # idle from touchdown to the mission's end
     t_idle = d["t_mission_s"][idle]
     # the descent's last 5 cm: the reference of this mission lands at rest at its start height
-    from offboard.control.mpc import tabulate_for
     t_td = touchdown_time_s(tabulate_for(params, ctrl, m.trajectory(), m.duration_s, extra_knots=2), m.duration_s)
     assert t_td is not None and t_td - 0.05 <= t_idle[0] <= m.duration_s
     u = np.stack([d[f"u{i}"] for i in range(4)], 1)[idle]
@@ -280,24 +285,14 @@ def test_a_command_the_encoder_refuses_sends_the_guard_s_hover_not_silence(tmp_p
     command is replaced by the guard's hover (logged ``hover``, counted in ``commands_refused``),
     never by silence: before, nothing went out, PX4's offboard loss loomed and the lockstep vehicle
     stopped ("no HEARTBEAT within 3 s")."""
-    from offboard.runlog import load_samples
-    m = load_mission(MISSIONS / "helix.yaml")
-    params = VehicleParams.load()
-    ctrl = ControllerConfig.load()
-    ctrl = ctrl.with_(q_diag=[1000.0] * 3 + [1.0] * 3 + [10.0] * 3 + [1.0] * 3)
-    cfg = DaemonConfig.load().with_(interface="attitude_rate", rate_hz=50.0, lockstep=True, log_dir=str(tmp_path),
-                                    plots=False)
-    with SimProcess(lockstep=True, step_s=0.02, extra_args=["--config", str(ROOT / "config" / "sim_mismatch.yaml"),
-                                                            "--seed", "1"]) as sim:
-        s = fly(cfg.with_(connect=sim.connect_url), ctrl, params, m.trajectory(), m.duration_s, m.name,
-                geofence=m.geofence, start_ned_m=m.start_ned_m)
+    stiff = ControllerConfig.load().with_(q_diag=[1000.0] * 3 + [1.0] * 3 + [10.0] * 3 + [1.0] * 3)
+    s, _, d = mismatch_flight(tmp_path, "helix.yaml", seed=1, ctrl=stiff)
     texts = [e["text"] for e in s["events"]]
     refused = [t for t in texts if t.startswith("setpoint refused by encoder")]
     print(s["result"], s["commands_refused"], s["guard"], len(refused))
     assert s["commands_refused"] >= 3 and len(refused) == s["commands_refused"]
     assert not any("no setpoint sent for" in t or "no HEARTBEAT" in t for t in texts), texts
     assert s["held_after_silence"] == 0
-    d = load_samples(Path(s["run_dir"]) / "samples.csv")
     mission = d["phase"] == "mission"
     # every tick of the mission sent something: the MPC's command, or the hover in its place
     assert set(d["action"][mission]) <= {"pass", "hover", "idle", "fallback"}
