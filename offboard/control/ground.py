@@ -18,30 +18,24 @@ from offboard.model.mixer import u_from_wrench, wrench_from_u
 from offboard.model.params import VehicleParams
 
 
-def resting_on_start_ground(x, z0_m: float | None) -> bool:
-    """Barely moving vertically (|vz| < 0.1 m/s) within 5 cm of the height of the mission's first
-    tick (paper frame, z up); False before that tick."""
+RESTING_HEIGHT_M = 0.05     # may be resting: within this of the start height, |vz| < 0.1 m/s
+TOUCHDOWN_HEIGHT_M = 0.01   # touched down at a landing's end (5 sigma of an EKF's 2 mm)
+TOUCHDOWN_MARGIN_M = 0.05   # the reference this close above its final height: the touchdown part
+TOUCHDOWN_SCAN_S = 120.0    # how far back from the end the touchdown part is looked for
+
+
+def resting_on_start_ground(x, z0_m: float | None, within_m: float = RESTING_HEIGHT_M) -> bool:
+    """Barely moving vertically (|vz| < 0.1 m/s) within ``within_m`` of the height of the mission's
+    first tick (paper frame, z up); False before that tick."""
     if z0_m is None:
         return False
-    return abs(float(x[5])) < 0.1 and float(x[2]) - z0_m < 0.05
+    return abs(float(x[5])) < 0.1 and float(x[2]) - z0_m < within_m
 
 
 def thrust_only_u(u, params: VehicleParams) -> np.ndarray:
     """The collective thrust of u on every rotor (no moments), within the bounds."""
     fz = float(wrench_from_u(u, params)[0])
     return np.clip(u_from_wrench((fz, 0.0, 0.0, 0.0), params), params.u_min, params.u_max)
-
-
-TOUCHDOWN_MARGIN_M = 0.05   # the reference this close above its final height: the touchdown part
-TOUCHDOWN_HEIGHT_M = 0.01   # the vehicle this close to its start height (5 sigma of an EKF's 2 mm), |vz| < 0.1 m/s
-
-
-def on_start_ground(x, z0_m: float | None) -> bool:
-    """Touched down: within TOUCHDOWN_HEIGHT_M of the start height and barely moving vertically (paper frame)."""
-    if z0_m is None:
-        return False
-    return abs(float(x[5])) < 0.1 and float(x[2]) - z0_m < TOUCHDOWN_HEIGHT_M
-TOUCHDOWN_SCAN_S = 120.0    # how far back from the end the touchdown part is looked for
 
 
 def touchdown_time_s(reference, duration_s: float, step_s: float = 0.02) -> float | None:

@@ -5,7 +5,7 @@ import logging
 
 import numpy as np
 
-from offboard.control.ground import on_start_ground
+from offboard.control.ground import TOUCHDOWN_HEIGHT_M, resting_on_start_ground
 
 
 class FaultInjector:
@@ -67,7 +67,7 @@ class CommandStage:
         u = r = None
         solve_failed = False
         if self.touched_down or (self.touchdown_s is not None and t_m >= self.touchdown_s
-                                 and on_start_ground(x, z0_m)):
+                                 and resting_on_start_ground(x, z0_m, TOUCHDOWN_HEIGHT_M)):
             if not self.touched_down:
                 self.touched_down = True
                 self.event(f"touchdown at mission time {t_m:.2f} s: rotors idle for the rest of the mission")

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from offboard.control.ground import resting_on_start_ground
 from offboard.estimation import group_names
 from offboard.guard import estimate_problem
 from offboard.model import frames
@@ -137,9 +138,8 @@ class EstimatorFeed:
         velocity tests). False before the mission's first tick."""
         if self.origin is None or self.origin.z0_m is None:
             return False
-        h = float(x[2]) - self.origin.z0_m
-        still = abs(float(x[5])) < 0.1
-        return still and (h < 0.05 or (self.link.tel.on_ground and h < 0.1))
+        z0 = self.origin.z0_m
+        return resting_on_start_ground(x, z0) or (self.link.tel.on_ground and resting_on_start_ground(x, z0, 0.1))
 
     def on_message(self, m) -> None:
         """The link's message hook: every accepted ODOMETRY is fused with its time stamp."""

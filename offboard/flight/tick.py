@@ -58,13 +58,11 @@ class TickLogic:
                 # plan is forgotten
                 mpc.rate_command_not_sent()
                 self.sender.stats.commands_refused += 1
-                sent_u = self.sender.send_hover(self.guard, x, lambda rates_frd: mpc.rate_command_replaced(t_m, rates_frd))
-                self.estimator_feed.note_applied(r, t_m, sent_u)
+                self._hover(x, r, t_m)
                 mpc.reset()
                 return Action.HOVER.value
         elif action is Action.HOVER:
-            sent_u = self.sender.send_hover(self.guard, x, lambda rates_frd: mpc.rate_command_replaced(t_m, rates_frd))
-            self.estimator_feed.note_applied(r, t_m, sent_u)
+            self._hover(x, r, t_m)
         elif action is Action.FALLBACK:
             if r is not None:
                 mpc.discard_applied()
@@ -72,3 +70,9 @@ class TickLogic:
         elif r is not None:  # SILENT: nothing went out on a stale state; the previous input keeps acting
             mpc.discard_applied()
         return action.value
+
+    def _hover(self, x, r, t_m: float) -> None:
+        """The guard's hover command goes out; the MPC's rate record and the estimator learn it."""
+        mpc = self.mpc
+        sent_u = self.sender.send_hover(self.guard, x, lambda rates_frd: mpc.rate_command_replaced(t_m, rates_frd))
+        self.estimator_feed.note_applied(r, t_m, sent_u)
