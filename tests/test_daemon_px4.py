@@ -160,6 +160,7 @@ def test_invalid_estimate_hovers_then_resumes(tmp_path):
 
 
 # ---------------------------------------------------------------- link cut, PX4's default failsafe
+@pytest.mark.slow  # suite budget: 21 s; by default the Land cut (test_reliability_link) and the sim's RTL (test_sim_px4)
 def test_link_cut_with_com_obl_rc_act_0_vehicle_returns_home_and_lands(tmp_path):
     """Real time, COM_OBL_RC_ACT 0 (PX4's default, allowed here with unsafe_params: warn), no RC:
     a 2 s link cut 2 m north of home -> the vehicle goes to AUTO.RTL, climbs to RTL_RETURN_ALT, flies

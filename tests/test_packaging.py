@@ -74,6 +74,7 @@ def test_wheel_ships_the_default_configs(wheel_venv, tmp_path):
     assert name == "paper-helix"
 
 
+@pytest.mark.slow  # suite budget: the default run loads the wheel's configs and code from elsewhere (above)
 def test_wheel_install_runs_the_demo_from_any_directory(wheel_venv, tmp_path):
     """About 16 s (the wheel's kernels are compiled afresh: numba caches by source path); the wheel
     build and venv above take about 4 s."""

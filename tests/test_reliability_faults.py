@@ -68,10 +68,13 @@ def solver_flight(tmp_path, kind, fraction, interface="attitude_rate", rate=50.0
                            rate_hz=rate, lockstep=True, testing=inj)
 
 
+SLOW = pytest.mark.slow  # suite budget: by default each kind, both interfaces and the 100 % case once
+
+
 @pytest.mark.parametrize("kind,fraction,interface", [
-    ("nan", 0.01, "attitude_rate"), ("nan", 0.10, "attitude_rate"), ("nan", 1.0, "attitude_rate"),
-    ("fail", 0.01, "attitude_rate"), ("fail", 0.10, "actuator"), ("fail", 1.0, "actuator"),
-    ("nan", 0.10, "actuator"),
+    pytest.param("nan", 0.01, "attitude_rate", marks=SLOW), ("nan", 0.10, "attitude_rate"),
+    ("nan", 1.0, "attitude_rate"), ("fail", 0.01, "attitude_rate"), pytest.param("fail", 0.10, "actuator", marks=SLOW),
+    ("fail", 1.0, "actuator"), pytest.param("nan", 0.10, "actuator", marks=SLOW),
 ])
 def test_solver_trouble_never_reaches_the_wire(tmp_path, kind, fraction, interface):
     rate = 50.0

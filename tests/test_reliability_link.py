@@ -153,8 +153,14 @@ def test_bad_telemetry_is_never_used_for_control(tmp_path):
     mission = hover_mission(tmp_path, hover_s=4.0, land=False)
     bad = BadOdometry(seed=5, fraction=0.2)
 
+    from offboard.mission import load_mission
+    from offboard.model.params import VehicleParams
+    duration_s = load_mission(mission, VehicleParams.load()).duration_s
+
     def progress(flight, t_m, x):
-        bad.active = True  # frames before the link counted (a sim sends from its start) are not the test's
+        # frames before the link counted (a sim sends from its start) are not the test's, nor those of the
+        # last 0.3 s: the daemon stops reading at the end, and a frame still in the socket is never parsed
+        bad.active = t_m < duration_s - 0.3
 
     with ProxiedSim(lockstep=False, params=SAFE, seed=5) as sim:
         sim.proxy.mutate_down = bad

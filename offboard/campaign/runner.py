@@ -259,12 +259,14 @@ def run_campaign(c: Campaign, out_dir: str | os.PathLike, workers: int | None = 
     n_workers = 0
     errors = 0
     attempts = _Attempts(run_id)
+    subscribed = False
     try:
         client, cluster = _client(workers, scheduler)
         startup_s = time.monotonic() - wall0
         n_workers = _worker_threads(client) or (workers or 0)
         try:
             client.subscribe_topic(EVENT_TOPIC, attempts.on_event)
+            subscribed = True
         except Exception:  # noqa: BLE001 - a scheduler without events: attempts stay 1
             pass
         cpu0 = _workers_cpu(client)
@@ -322,6 +324,13 @@ def run_campaign(c: Campaign, out_dir: str | os.PathLike, workers: int | None = 
         bar.close()
         f.close()
         if client is not None:
+            if subscribed:
+                # before the client closes: a worker still flying after Ctrl-C logs its next flight's
+                # start, and the scheduler would forward it to the closed client (a CRITICAL traceback)
+                try:
+                    client.unsubscribe_topic(EVENT_TOPIC)
+                except Exception:  # noqa: BLE001 - a scheduler already gone: nothing to forward
+                    pass
             cpu1 = _workers_cpu(client)
         drv1 = _cpu_s()
         t_down = time.monotonic()
