@@ -22,6 +22,8 @@ pytest.importorskip("distributed")
 sys.path.insert(0, str(Path(__file__).parent))
 from test_campaign_run import CAMPAIGN, reference_rows, without_timing, write_campaign  # noqa: E402
 
+pytestmark = pytest.mark.exclusive  # suite on two workers: a two-worker cluster: both cores
+
 DASK = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
 
 

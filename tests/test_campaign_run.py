@@ -18,6 +18,8 @@ from offboard.campaign.runner import fmt, need_dask, read_rows, run_campaign
 from offboard.campaign.spec import load_campaign
 from offboard.config import default_config_dir
 
+pytestmark = pytest.mark.exclusive  # suite on two workers: a campaign on two worker processes: both cores
+
 CFG = default_config_dir()
 MISSION = """\
 name: hop

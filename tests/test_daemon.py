@@ -206,6 +206,7 @@ def test_signal_mid_flight_lands_and_leaves_a_readable_tlog(tmp_path, sig, group
     assert s["guard"]["pass"] > 0
 
 
+@pytest.mark.exclusive  # asserts overruns and latency: alone on the machine
 def test_real_time_loop_at_50_hz(tmp_path):
     """Real-time pacing (vehicle at wall-clock speed), 50 Hz control: on time, tracking."""
     from faultproxy import hover_mission

@@ -22,6 +22,8 @@ from faultproxy import SAFE, ProxiedSim, events, fly_mission, hover_mission, mav
 from inputcheck import check_inputs
 from offboard.model.params import VehicleParams
 
+pytestmark = pytest.mark.exclusive  # suite on two workers: floods of frames at 20 000/s against a real-time flight
+
 HERE = Path(__file__).resolve().parent
 RATE_HZ = 20.0
 
@@ -77,7 +79,9 @@ def check_survived(s, px, st, res, n):
     t0 = st["t0"]
     t1 = t0 + res["wall_s"]
     gap, hb_gap, n_sp = timing(px, t0, t1)
-    assert n_sp >= 0.95 * RATE_HZ * res["wall_s"]
+    # >= 95 % of the ticks the attack lasted; less one for the phase at the window's edge (10 ticks in
+    # 0.5 s: one tick delayed across t1 by a flooded socket is not a lost setpoint; the gap bound is below)
+    assert n_sp >= 0.95 * RATE_HZ * res["wall_s"] - 1, (n_sp, res["wall_s"])
     assert gap <= 0.1, f"setpoint gap {gap:.3f} s during the attack"
     assert hb_gap is None or hb_gap <= 1.5, hb_gap
     lk = s["link"]

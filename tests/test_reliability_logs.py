@@ -135,6 +135,7 @@ def test_read_only_log_dir_as_non_root(tmp_path):
     assert p.returncode == 2 and "logging.dir" in p.stderr and str(d) in p.stderr
 
 
+@pytest.mark.exclusive  # real time, asserts 0 overruns: alone on the machine
 def test_disk_full_during_flight_is_reported_and_control_goes_on(tmp_path):
     """The tlog goes to /dev/full (every flush fails with ENOSPC) through the Flight seam (a link
     with its own TlogWriter): the flight completes exactly as without logs, and the failure is an

@@ -389,6 +389,7 @@ def signed_sim(tmp_path, kf, name="bridge"):
                       log_path=tmp_path / f"{name}.log")
 
 
+@pytest.mark.exclusive  # a flood of 30 000 frames: alone on the machine
 def test_end_to_end_and_30k_attack_frames_refused(tmp_path):
     kf = write_key(tmp_path / "key")
     tlog = TlogWriter(tmp_path / "flight.tlog")

@@ -13,6 +13,8 @@ from pymavlink.generator.mavcrc import x25crc
 
 from test_sim_support import HOVER_THRUST_01, OFFBOARD, BridgeProcess, mavlink
 
+pytestmark = pytest.mark.exclusive  # suite on two workers: frame floods against the real-time sim
+
 SAFE_COMMANDS = [c for c in range(0, 600) if c not in (
     mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_TAKEOFF,
     mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_DO_FLIGHTTERMINATION, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)]
