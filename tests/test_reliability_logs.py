@@ -35,12 +35,28 @@ def _digest(folder: Path) -> dict:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()}
 
 
-def kill_trial(log_dir: Path, at_s: float) -> dict:
+def _logging(log_dir: Path, before: set) -> bool:
+    """A new run folder whose tlog holds at least one byte."""
+    for folder in set(log_dir.iterdir()) - before:
+        tlog = folder / "flight.tlog"
+        if tlog.exists() and tlog.stat().st_size > 0:
+            return True
+    return False
+
+
+def kill_trial(log_dir: Path, at_s: float, from_log: bool = False) -> dict:
+    """SIGKILL the daemon at_s after its start, or (from_log) after its tlog's first bytes: a machine
+    loaded by other work starts the process slower, and the default test's kills must land mid-flight."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    before = set(log_dir.iterdir())
     p = subprocess.Popen([PY, "-m", "offboard.cli", "mission", "run", str(MISSIONS / "takeoff_hover_land.yaml"),
                           "--sim", "--rate", "20", "--log-dir", str(log_dir), "--json"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT, env=env)
     kids = []
+    if from_log:
+        t_wait = time.monotonic() + 60.0
+        while not _logging(log_dir, before) and time.monotonic() < t_wait and p.poll() is None:
+            time.sleep(0.01)
     t_end = time.monotonic() + at_s
     while time.monotonic() < t_end and p.poll() is None:
         kids = _children(p.pid) or kids
@@ -75,7 +91,7 @@ def check_folder(folder: Path, t_kill: float) -> dict:
     return {"frames": len(good), "lost_s": round(lost, 3)}
 
 
-def kill_run(tmp_path, n: int, seed: int, lo_s: float, hi_s: float):
+def kill_run(tmp_path, n: int, seed: int, lo_s: float, hi_s: float, from_log: bool = False):
     rng = np.random.default_rng(seed)
     log_dir = tmp_path / "runs"
     log_dir.mkdir()
@@ -84,7 +100,7 @@ def kill_run(tmp_path, n: int, seed: int, lo_s: float, hi_s: float):
     for i in range(n):
         at = float(rng.uniform(lo_s, hi_s))
         before = set(log_dir.iterdir())
-        r = kill_trial(log_dir, at)
+        r = kill_trial(log_dir, at, from_log)
         new = sorted(set(log_dir.iterdir()) - before)
         assert len(new) <= 1
         # every earlier folder untouched by this start
@@ -98,9 +114,10 @@ def kill_run(tmp_path, n: int, seed: int, lo_s: float, hi_s: float):
 
 
 def test_sigkill_three_random_moments(tmp_path):
-    res = kill_run(tmp_path, 3, seed=6, lo_s=1.5, hi_s=5.0)
+    # mid-flight by construction: 0.2-3 s after the tlog's first bytes (the slow test below, from the start)
+    res = kill_run(tmp_path, 3, seed=6, lo_s=0.2, hi_s=3.0, from_log=True)
     print("sigkill:", [(round(r["at_s"], 2), r.get("frames"), r.get("lost_s")) for r in res])
-    assert sum(r.get("frames", 0) for r in res) > 0
+    assert all(r.get("frames", 0) > 0 for r in res), res   # each killed tlog still reads, up to <= 1 s before
 
 
 @pytest.mark.slow
