@@ -217,9 +217,10 @@ def test_bounded_under_noise_and_bad_telemetry(params, rng):
     assert est.counts["rejected"] > before + 1
 
 
-def test_update_allocates_nothing_and_is_fast(params):
+def test_update_allocates_nothing(params):
     """Per update: no array allocation (tracemalloc sees no growth over 2000 updates and at most
-    Python's own small objects at the peak) and a median below 50 microseconds."""
+    Python's own small objects at the peak). Its time is the bench's (`offboard bench --json`:
+    estimator_update_median_us), not a timed test's: this one runs beside other work."""
     est = DisturbanceEstimator(params, ControllerConfig.load().estimation, 0.1)
     m = Model(params, 0.02)
     x = np.zeros(NX)
@@ -242,7 +243,7 @@ def test_update_allocates_nothing_and_is_fast(params):
     tracemalloc.stop()
     assert now - snap0 < 2048, (now, snap0)   # nothing kept
     assert peak - snap0 < 4096, (peak, snap0)  # an array of the filter's size would be 3 kB
-    assert np.median(times) <= 50e-6, np.median(times)
+    print("update median (under tracemalloc)", np.median(times))
 
 
 def test_reference_with_estimates_satisfies_the_model(params):
