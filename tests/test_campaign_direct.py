@@ -524,3 +524,29 @@ def test_fast_rate_lag_scores_like_the_identifier():
             b.reset()
     assert len(lags) > 2 and a.samples > 1000
     assert all(lag is not None for lag in a.lag_s) and len(set(a.lag_s)) == 3, a.lag_s   # one per axis
+
+
+def test_refly_in_direct_mode_writes_a_run_folder_the_daemon_tools_read(tmp_path):
+    """`offboard campaign FILE --fly I --mode direct` (the replay.txt line of a direct campaign):
+    a run folder whose samples.csv has every column of the daemon's log (what a direct flight does not
+    trace, the estimator's, as NaN) and reads back with runlog.load_samples. Before, the writer stopped
+    with KeyError 'est_fx_n' after the flight, leaving no summary."""
+    import json
+    import subprocess
+    import sys
+
+    from offboard.runlog import COLUMNS, load_samples
+    out = tmp_path / "fly1"
+    p = subprocess.run([sys.executable, "-m", "offboard.cli", "campaign",
+                        str(default_config_dir() / "campaigns" / "smoke.yaml"), "--fly", "1", "--mode", "direct",
+                        "--out", str(out), "--no-plots", "--json"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    row = json.loads(p.stdout)
+    assert row["flight"] == 1 and row["run_dir"] == str(out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode"] == "direct"
+    header = (out / "samples.csv").read_text().splitlines()[0].split(",")
+    assert header[:len(COLUMNS)] == list(COLUMNS)
+    d = load_samples(out / "samples.csv")
+    assert len(d["t_mission_s"]) > 50 and np.all(np.isnan(d["est_fx_n"]))
+    assert np.all(np.isfinite(d["x2"]))

@@ -187,6 +187,9 @@ def write_direct_run(c, j: int, row: dict, trace: dict, events, out: Path, plots
     if trace.get("x_true") is not None:
         for k in range(12):
             d[f"x_true{k}"] = trace["x_true"][:, k]
+    for k in COLUMNS:  # what a direct flight does not trace (the estimator's log, ...) is NaN, never absent
+        if k not in d:
+            d[k] = np.full(n, np.nan)
     np.savez_compressed(out / "samples.npz", **d)
     cols = list(COLUMNS) + [k for k in d if k.startswith("x_true")]
     with open(out / "samples.csv", "w") as f:
