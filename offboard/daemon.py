@@ -283,8 +283,8 @@ class Flight:
                 return
             self.stats.ticks += 1
             fresh = self.feed.fresh()
-            if not fresh and self.cfg.lockstep:
-                continue
+            if not fresh and self.cfg.lockstep and (x is None or not self.feed.newer_than_used()):
+                continue  # lockstep: only a new step (a refused one too: StateFeed) is answered
             self._tick(x, age, fresh, now, t_m, tick_start)
 
     def _start_mission(self, now: float, x) -> None:
@@ -307,6 +307,11 @@ class Flight:
             latency_ms = (sent - link.tel.x_received_s) * 1e3  # state received -> setpoint sent
             compute_ms = (sent - tick_start) * 1e3
             self.stats.last_latency_ms = latency_ms
+        elif self.cfg.lockstep:
+            # nothing went out: this step is decided; the vehicle flies on by itself (the sim's idle
+            # advance), and the next step is the next one to answer (before, the loop re-decided the
+            # same step without reading the link: a silent state in lockstep spun forever)
+            self.feed.mark_used()
         self.recorder.row("mission", t_m, sent_action, x, u, r, latency_ms, compute_ms)
         self.recorder.check_logs()
         if self.progress is not None:

@@ -183,6 +183,40 @@ def test_bad_telemetry_is_never_used_for_control(tmp_path):
     print("bad telemetry:", bad.done, {k: lk.get(k) for k in ("bad_telemetry", "odometry_not_newer", "foreign_system")})
 
 
+def test_lockstep_steps_with_refused_telemetry_are_answered(tmp_path):
+    import numpy as np
+    """Lockstep: the vehicle's time moves only when a setpoint answers its step. 10 % of the ODOMETRY
+    frames rewritten with bad numbers (NaN, Inf, out of range, a non-unit quaternion: time stamps
+    intact) are refused, and each such step is answered from the last good state (aged by one step,
+    far from stale_state_s): the flight completes without silence, one setpoint per step. Before, the
+    daemon waited for a good sample that the waiting vehicle never sent; after the sim's 1 s idle the
+    silence guard held and, in a diverged flight, aborted ("no HEARTBEAT within 3 s")."""
+    mission = hover_mission(tmp_path, hover_s=3.0, land=False)
+    bad = BadOdometry(seed=7, fraction=0.1)
+    bad.KINDS = ("nan", "inf", "range", "quat")
+    rate = 25.0   # a lockstep step of 40 ms: a whole number of the sim's 4 ms physics steps
+    window = []
+
+    def progress(flight, t_m, x):
+        bad.active = 0.1 < t_m < 4.0
+        if bad.active:
+            window.append(t_m)
+
+    with ProxiedSim(lockstep=True, step_s=1.0 / rate, params=SAFE, seed=7) as sim:
+        sim.proxy.mutate_down = bad
+        s = fly_mission(sim, mission, tmp_path, progress=progress, interface="attitude_rate", rate_hz=rate,
+                        lockstep=True, end_action="hold")
+    assert s["result"] == "completed", s["result"]
+    refused = sum(bad.done.values())
+    assert refused >= 4 and s["link"]["bad_telemetry"] == refused, (bad.done, s["link"])
+    assert not events(s, "no setpoint sent for") and not events(s, "telemetry stale"), s["events"]
+    assert s["held_after_silence"] == 0 and s["guard"]["silent"] == 0, s["guard"]
+    # the refused steps were answered in step: mission ticks 1 / RATE_HZ apart, none skipped
+    gaps = np.diff(window)
+    assert len(window) > 0.9 * 3.9 * rate and np.max(gaps) < 1.5 / rate, (len(window), np.max(gaps))
+    assert s["rmse_pos_m"] < 0.05
+
+
 # ---------------------------------------------------------------- degraded link (item 2)
 def degraded_flight(tmp_path, loss, jitter_s=0.0, reorder=0.0, dup=0.0, seed=3, mission=None, rate=RATE_HZ,
                     land=False):

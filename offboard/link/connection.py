@@ -212,6 +212,8 @@ class Telemetry:
     """Latest vehicle state as the link saw it (times: our clock, and the vehicle's boot time)."""
     x: np.ndarray | None = None            # paper-frame state from ODOMETRY
     x_time_usec: int = -1                  # vehicle time of x
+    refused_time_usec: int = -1            # vehicle time of the newest ODOMETRY refused for its content
+                                           # (its stamp passed the time checks; lockstep: a step all the same)
     x_received_s: float = -math.inf       # our clock when x arrived
     x_backlog_s: float = 0.0               # how much later than the least-delayed ODOMETRY it arrived
     _min_delay_s: float = math.inf         # min over (our clock - vehicle time), forgetting 100 ppm
@@ -436,6 +438,8 @@ class VehicleLink:
                         floor = delay
                     tel.x_backlog_s = delay - floor
                 except TelemetryError as exc:
+                    if m.time_usec > tel.refused_time_usec:
+                        tel.refused_time_usec = m.time_usec
                     self.counts["bad_telemetry"] += 1
                     key = "bad_telemetry_" + exc.reason
                     self.counts[key] = self.counts.get(key, 0) + 1
