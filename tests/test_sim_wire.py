@@ -158,6 +158,7 @@ def test_offboard_gate_rejects_without_setpoints(tmp_path):
         assert c.wait_heartbeat(cond=lambda h: h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
 
 
+@pytest.mark.exclusive  # real time, asserts the failsafe's timing to 0.05-0.2 s: alone on the machine
 @pytest.mark.parametrize("action,expect", [(3, "return"), (4, "land"), (5, "hold"), (7, "disarm"),
                                            (6, "terminate")])
 def test_offboard_loss_action(tmp_path, action, expect):
