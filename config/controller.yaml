@@ -38,6 +38,8 @@ estimation:                 # docs/estimation.md: offset-free MPC (force, torque
   enabled: true             # false = the estimation-free controller, bit for bit
   actuation_delay:          # setpoint sent -> acting at the rotors, beyond the measured state age
     identify: true          # chosen online: the candidate 0, step, ... max_s that predicts telemetry best
+    identify_with_attitude_rate: false  # attitude_rate: start_s, fixed (the vehicle's rate loop makes the
+                            #   torques; rate_lag leads the setpoint; docs/estimation.md "Actuation delay")
     start_s: 0.0            # the delay until (or, identify: false, instead of) the identified one
     max_s: 0.08
     step_s: 0.01

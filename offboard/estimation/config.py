@@ -37,6 +37,8 @@ class EstimationConfig:
     # setpoint sent -> acting at the rotors (beyond the state age); the start value when identified
     actuation_delay_s: float = setting(0.0, "actuation_delay.start_s", lo=0.0, hi=0.5)
     delay_identify: bool = setting(True, "actuation_delay.identify")   # choose the delay online among ...
+    # ... with attitude_rate too (the vehicle's rate loop; its lag is rate_lag's): off = start_s, fixed
+    delay_identify_attitude_rate: bool = setting(False, "actuation_delay.identify_with_attitude_rate")
     delay_max_s: float = setting(0.08, "actuation_delay.max_s", lo=0.0, hi=0.5)  # ... 0, step, 2 step, ...
     delay_step_s: float = setting(0.01, "actuation_delay.step_s", lo=0.001, hi=0.5)
     delay_average_time_s: float = setting(2.0, "actuation_delay.average_time_s", lo=0.0, lo_open=True, hi=60.0)

@@ -144,7 +144,11 @@ class DisturbanceEstimator:
         self.SC[ekf.SC_DECOUPLE] = 1.0 if c.decouple_rotation else 0.0
         self.SC[ekf.SC_NIS_TIME] = c.innovation_average_time_s
         self.SC[ekf.SC_ROT_MEAS] = 1.0 if c.solver_rotation == "telemetry" else 0.0
-        if c.delay_identify:
+        # the identified delay drives the latency prediction of the rotor inputs the MPC sent; with
+        # attitude_rate the vehicle's rate loop turns rate setpoints into torques (rate_lag leads them)
+        identify = c.delay_identify and (not tel_rot or c.delay_identify_attitude_rate)
+        self.delay_identified = identify
+        if identify:
             nc = int(round(c.delay_max_s / c.delay_step_s)) + 1
             self.SC[ekf.SC_ID_N] = nc
             self.SC[ekf.SC_ID_MIN] = 0.0
@@ -152,7 +156,7 @@ class DisturbanceEstimator:
             self.SC[ekf.SC_ID_TIME] = c.delay_average_time_s
             self.SC[ekf.SC_ID_HYST] = 0.1
             self.SC[ekf.SC_ID_ROT] = 0.0 if tel_rot else 1.0
-        self._delay_start_index = int(round(c.actuation_delay_s / c.delay_step_s)) if c.delay_identify else 0
+        self._delay_start_index = int(round(c.actuation_delay_s / c.delay_step_s)) if identify else 0
         self.prm = params.as_array()
         self.z = np.zeros(ekf.NZ)
         self.P = np.zeros((ekf.NZ, ekf.NZ))
