@@ -61,7 +61,8 @@ estimation:                 # docs/estimation.md: offset-free MPC (force, torque
     gust_time_s: 2.0
     prior_fraction_of_weight: 0.2
     range_fraction_of_weight: 0.5
-    vertical_fraction: 0.25   # z's prior and gust std relative to x, y: a vertical error goes to s first
+    vertical_fraction: 0.0    # z's prior and gust std relative to x, y: 0 = no vertical force, the thrust scale
+                              #   carries the vertical channel (s T + f_z is all it observes; docs/estimation.md)
   torque:                   # body frame, per axis of the largest rotor moment M_max
     change_fraction_of_max: 0.02
     change_time_s: 5.0

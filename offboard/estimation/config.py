@@ -54,7 +54,7 @@ class EstimationConfig:
     force_change_time_s: float = setting(2.0, "force.gust_time_s", **_POS)
     force_prior_fraction_of_weight: float = setting(0.2, "force.prior_fraction_of_weight", **_POS)
     force_range_fraction_of_weight: float = setting(0.5, "force.range_fraction_of_weight", **_POS)
-    force_vertical_fraction: float = setting(0.25, "force.vertical_fraction", lo=0.0, hi=1.0)  # z vs x, y
+    force_vertical_fraction: float = setting(0.0, "force.vertical_fraction", lo=0.0, hi=1.0)  # z vs x, y; 0: s only
     # torque (body frame)
     torque_change_fraction_of_max: float = setting(0.05, "torque.change_fraction_of_max", lo=0.0, hi=10.0)
     torque_change_time_s: float = setting(0.5, "torque.change_time_s", **_POS)
