@@ -399,6 +399,34 @@ def test_delay_is_identified(params):
         assert mpc.estimator.actuation_delay_s == pytest.approx(delay, abs=1e-9)
 
 
+def test_delay_is_fixed_with_attitude_rate_unless_asked(params):
+    """With attitude_rate the vehicle's rate loop makes the torques, so the delay is start_s, fixed
+    (actuation_delay.identify_with_attitude_rate: false, docs/estimation.md): the same 30 ms plant as
+    above leaves it at 0, and at 20 ms with start_s 0.02; with identify_with_attitude_rate: true it is
+    identified (30 ms) as with the actuator interface."""
+    c = ControllerConfig.load()
+    for start, ask, expect in ((0.0, False, 0.0), (0.02, False, 0.02), (0.0, True, 0.03)):
+        cfg = c.with_(estimation=c.estimation.with_(actuation_delay_s=start, delay_identify_attitude_rate=ask))
+        mpc = mpc_from_config(params, cfg, Helix(), 12.0, interface="attitude_rate")
+        assert mpc.estimator.delay_identified is ask
+        _fly_with_delay(params, mpc, 0.03, 600)
+        assert mpc.estimator.actuation_delay_s == pytest.approx(expect, abs=1e-9), (start, ask)
+
+
+def test_no_vertical_force_the_thrust_scale_carries_the_vertical_channel(params):
+    """force.vertical_fraction 0 (shipped): the vertical force estimate stays exactly 0 under a true
+    vertical force of 0.2 N; the thrust scale takes it (the vertical balance s T + f_z within 2 % of the
+    weight from 1 s on), and the horizontal force is still learned (within 10 % of |f_h|)."""
+    weight = params.mass_kg * params.gravity_m_s2
+    est, rows = open_loop(params, "model", SIM_NOISE, match_r=True, seed=3)
+    assert est.config.force_vertical_fraction == 0.0
+    late = [r for r in rows if r[0] >= 1.0]
+    e = est.estimates
+    assert est.force_world_n[2] == 0.0 and e.force_world_n[2] == 0.0 and e.force_std_n[2] == 0.0
+    assert np.median([abs(r[1][2]) for r in late]) <= 0.02 * weight
+    assert np.median([np.linalg.norm(r[1][:2]) for r in late]) <= 0.1 * np.linalg.norm([0.5, -0.4])
+
+
 def test_delay_is_identified_at_the_first_large_input_change(params):
     """The helix from x0 = 0 starts 1.41 m off the reference: the first inputs are the largest of
     the flight. With inputs acting 30 ms late the delay in use is 30 ms by 0.2 s (before: only
