@@ -283,8 +283,8 @@ class Flight:
                 return
             self.stats.ticks += 1
             fresh = self.feed.fresh()
-            if not fresh and self.cfg.lockstep and (x is None or not self.feed.newer_than_used()):
-                continue  # lockstep: only a new step (a refused one too: StateFeed) is answered
+            if self.cfg.lockstep and x is None:
+                continue  # lockstep: the waiter returned on a new step (a refused one too: StateFeed); no state yet
             self._tick(x, age, fresh, now, t_m, tick_start)
 
     def _start_mission(self, now: float, x) -> None:

@@ -147,7 +147,6 @@ class DisturbanceEstimator:
         # the identified delay drives the latency prediction of the rotor inputs the MPC sent; with
         # attitude_rate the vehicle's rate loop turns rate setpoints into torques (rate_lag leads them)
         identify = c.delay_identify and (not tel_rot or c.delay_identify_attitude_rate)
-        self.delay_identified = identify
         if identify:
             nc = int(round(c.delay_max_s / c.delay_step_s)) + 1
             self.SC[ekf.SC_ID_N] = nc
@@ -348,6 +347,11 @@ class DisturbanceEstimator:
         prm[P_TORQUE:P_TORQUE + 3] = self.z[ekf.IT:ekf.IS]
         prm[P_TSCALE] = self.z[ekf.IS]
         prm[P_DRAG] = self.z[ekf.IC]
+
+    @property
+    def delay_identified(self) -> bool:
+        """The actuation delay is chosen online (else it is start_s, fixed)."""
+        return bool(self.SC[ekf.SC_ID_N] > 0)
 
     @property
     def actuation_delay_s(self) -> float:
