@@ -95,13 +95,22 @@ def test_demo_helix_matches_in_process_closed_loop(tmp_path):
 
 
 def test_offboard_refused_without_setpoints_is_reported(tmp_path):
-    """A flight whose stream never starts is refused OFFBOARD by the vehicle: reported by name."""
+    """A flight whose stream never starts is refused OFFBOARD by the vehicle: reported by name. No
+    setpoint goes out before the hand-over (the hand-over's own hover keep-alive, while its LAND
+    command waits for an ACK in OFFBOARD, may send one when the ACK is slower than a control period:
+    seen once beside the other test worker)."""
     from offboard.model.params import VehicleParams
 
     class NoStream(Flight):
+        sent_before_handover = None
+
         def _idle_setpoint(self):  # claims to stream but sends nothing
             self.feed.mark_used()
             return True
+
+        def finish(self, aborted, stopped=False):
+            self.sent_before_handover = self.stats.setpoints_sent
+            super().finish(aborted, stopped)
 
     params = VehicleParams.load()
     m = load_mission(MISSIONS / "takeoff_hover_land.yaml")
@@ -117,7 +126,7 @@ def test_offboard_refused_without_setpoints_is_reported(tmp_path):
     # PX4 v1.14+ accepts OFFBOARD while disarmed whatever the stream; arming is what the missing
     # offboard signal refuses
     assert s["result"] == "aborted: arming refused: TEMPORARILY_REJECTED"
-    assert s["setpoints_sent"] == 0
+    assert f.sent_before_handover == 0
 
 
 def test_vehicle_leaving_offboard_is_detected_and_not_fought(tmp_path):
