@@ -135,6 +135,23 @@ def rollout(x0, us, xs, xs_ref_fb, K, fb_gain, prm, h, scratch):
 
 
 @njit(**JIT)
+def rollout_lin(x0, us, xs, xs_ref_fb, K, fb_gain, prm, h, A, B, scratch, jscratch):
+    """``rollout`` with the Jacobians of every step into A, B (``_linearize`` of the result, in
+    the same pass: the RK4 stages are evaluated once)."""
+    N = us.shape[0]
+    for i in range(NX):
+        xs[0, i] = x0[i]
+    for k in range(N):
+        if fb_gain != 0.0:
+            for j in range(NU):
+                s = 0.0
+                for i in range(NX):
+                    s += K[k, j, i] * (xs[k, i] - xs_ref_fb[k, i])
+                us[k, j] += fb_gain * s
+        rk4_step_jac(xs[k], us[k], prm, h, xs[k + 1], A[k], B[k], scratch, jscratch)
+
+
+@njit(**JIT)
 def _linearize(xs, us, prm, h, A, B, xtmp, scratch, jscratch):
     N = us.shape[0]
     for k in range(N):
@@ -178,6 +195,88 @@ def _chol4_solve(L, b, out):
 
 
 @njit(**JIT)
+def _ax12(c, a, M, r):
+    """The 12-tuple c + a M[r, :] (a row kept in registers; the element order of a loop)."""
+    return (c[0] + a * M[r, 0], c[1] + a * M[r, 1], c[2] + a * M[r, 2], c[3] + a * M[r, 3],
+            c[4] + a * M[r, 4], c[5] + a * M[r, 5], c[6] + a * M[r, 6], c[7] + a * M[r, 7],
+            c[8] + a * M[r, 8], c[9] + a * M[r, 9], c[10] + a * M[r, 10], c[11] + a * M[r, 11])
+
+
+@njit(**JIT)
+def _ax12_tail9(c, a, M, r):
+    """c + a M[r, :] on columns 3..11 (M[r, :3] known zero)."""
+    return (c[0], c[1], c[2], c[3] + a * M[r, 3],
+            c[4] + a * M[r, 4], c[5] + a * M[r, 5], c[6] + a * M[r, 6], c[7] + a * M[r, 7],
+            c[8] + a * M[r, 8], c[9] + a * M[r, 9], c[10] + a * M[r, 10], c[11] + a * M[r, 11])
+
+
+@njit(**JIT)
+def _ax12_tail6(c, a, M, r):
+    """c + a M[r, :] on columns 6..11."""
+    return (c[0], c[1], c[2], c[3], c[4], c[5], c[6] + a * M[r, 6], c[7] + a * M[r, 7],
+            c[8] + a * M[r, 8], c[9] + a * M[r, 9], c[10] + a * M[r, 10], c[11] + a * M[r, 11])
+
+
+@njit(**JIT)
+def _ax12_tail3(c, a, M, r):
+    """c + a M[r, :] on columns 9..11."""
+    return (c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8],
+            c[9] + a * M[r, 9], c[10] + a * M[r, 10], c[11] + a * M[r, 11])
+
+
+@njit(**JIT)
+def _ax9(c, a, M, r):
+    """The 9-tuple c + a M[r, 3:12]."""
+    return (c[0] + a * M[r, 3], c[1] + a * M[r, 4], c[2] + a * M[r, 5], c[3] + a * M[r, 6],
+            c[4] + a * M[r, 7], c[5] + a * M[r, 8], c[6] + a * M[r, 9], c[7] + a * M[r, 10],
+            c[8] + a * M[r, 11])
+
+
+@njit(**JIT)
+def _ax3(c, a, M, r):
+    """The 3-tuple c + a M[r, 9:12]."""
+    return (c[0] + a * M[r, 9], c[1] + a * M[r, 10], c[2] + a * M[r, 11])
+
+
+@njit(**JIT)
+def _ax4(c, a, M, r):
+    """The 4-tuple c + a M[r, :4]."""
+    return (c[0] + a * M[r, 0], c[1] + a * M[r, 1], c[2] + a * M[r, 2], c[3] + a * M[r, 3])
+
+
+@njit(**JIT)
+def _add12(c, M, r):
+    """c + M[r, :] (a product with an identity row)."""
+    return (c[0] + M[r, 0], c[1] + M[r, 1], c[2] + M[r, 2], c[3] + M[r, 3], c[4] + M[r, 4], c[5] + M[r, 5],
+            c[6] + M[r, 6], c[7] + M[r, 7], c[8] + M[r, 8], c[9] + M[r, 9], c[10] + M[r, 10], c[11] + M[r, 11])
+
+
+@njit(**JIT)
+def _unit12(i, d):
+    """The 12-tuple d e_i."""
+    return (d if i == 0 else 0.0, d if i == 1 else 0.0, d if i == 2 else 0.0, d if i == 3 else 0.0,
+            d if i == 4 else 0.0, d if i == 5 else 0.0, d if i == 6 else 0.0, d if i == 7 else 0.0,
+            d if i == 8 else 0.0, d if i == 9 else 0.0, d if i == 10 else 0.0, d if i == 11 else 0.0)
+
+
+@njit(**JIT)
+def _st12(out, i, c):
+    """out[i, :] = the 12-tuple c."""
+    out[i, 0] = c[0]
+    out[i, 1] = c[1]
+    out[i, 2] = c[2]
+    out[i, 3] = c[3]
+    out[i, 4] = c[4]
+    out[i, 5] = c[5]
+    out[i, 6] = c[6]
+    out[i, 7] = c[7]
+    out[i, 8] = c[8]
+    out[i, 9] = c[9]
+    out[i, 10] = c[10]
+    out[i, 11] = c[11]
+
+
+@njit(**JIT)
 def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, gamma, bw, dJ):
     """Backward pass, Eq. (16), (21), (22). Returns 0 ok, 1 not PD, 2 non-finite (any entry of
     k, K, V_x or V_xx at any stage).
@@ -201,8 +300,8 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
     Qx = bw[0, 1]
     Qu = bw[0, 2, :NU]
     lu = bw[0, 3, :NU]
-    kk = bw[0, 4, :NU]
     colk = bw[8, :NU, :]
+    kk = bw[0, 4, :NU]
     dJ[0] = 0.0
     dJ[1] = 0.0
     for i in range(NX):
@@ -229,50 +328,48 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
             if cl > 0.0 or lam[k, NU + j] > 0.0:
                 lu[j] -= lam[k, NU + j] + mu[k, NU + j] * cl
                 Quu[j, j] += mu[k, NU + j]
-        # Loops run with the contiguous index innermost (SIMD) and skip the known zeros of A:
-        # A[r, j] = 0 unless j >= 3 (r // 3); in the identity blocks (rows 0-2, 6-8) only A[r, r]
-        # = 1 (each element's sum keeps its order: ascending r).
+        # The products below keep each row in registers (12-tuples: ``_ax12`` and its tails) and
+        # skip the known zeros of A: A[r, j] = 0 unless j >= 3 (r // 3); in the identity blocks
+        # (rows 0-2, 6-8) only A[r, r] = 1, an addition. Every element's sum keeps ascending r.
         # VA = V'xx A
         for i in range(NX):
-            for j in range(NX):
-                VA[i, j] = 0.0
-            for rr in range(3):
-                v = Vxx[i, rr]
-                VA[i, rr] += v
-                for j in range(3, NX):
-                    VA[i, j] += v * Ak[rr, j]
-            for rr in range(3, 6):
-                v = Vxx[i, rr]
-                for j in range(3, NX):
-                    VA[i, j] += v * Ak[rr, j]
-            for rr in range(6, 9):
-                v = Vxx[i, rr]
-                VA[i, rr] += v
-                for j in range(9, NX):
-                    VA[i, j] += v * Ak[rr, j]
-            for rr in range(9, NX):
-                v = Vxx[i, rr]
-                for j in range(9, NX):
-                    VA[i, j] += v * Ak[rr, j]
-        # Qxx = tau l_xx + A^T V'xx A ; Qx = tau l_x + A^T V'x  (Eq. 16)
+            c = (0.0,) * 9  # columns 3..11: rows 0..5 of A, the angle block's identity, the rates
+            for rr in range(6):
+                c = _ax9(c, Vxx[i, rr], Ak, rr)
+            c = (c[0], c[1], c[2], c[3] + Vxx[i, 6], c[4] + Vxx[i, 7], c[5] + Vxx[i, 8], c[6], c[7], c[8])
+            w = (c[6], c[7], c[8])
+            for rr in range(6, NX):
+                w = _ax3(w, Vxx[i, rr], Ak, rr)
+            _st12(VA, i, (Vxx[i, 0], Vxx[i, 1], Vxx[i, 2], c[0], c[1], c[2], c[3], c[4], c[5], w[0], w[1], w[2]))
+        # Qxx = tau l_xx + A^T V'xx A ; Qx = tau l_x + A^T V'x  (Eq. 16), row i from A's column i;
+        # Qxx is symmetric: row i only from its block's first column on (the upper part read below)
         for i in range(NX):
-            for j in range(NX):
-                Qxx[i, j] = 0.0
-            Qxx[i, i] = 2.0 * tk * q[i]
-            Qx[i] = 2.0 * tk * q[i] * (xs[k, i] - xr[k, i])
-        for rr in range(NX):
-            vx = Vx[rr]
-            i0 = 3 * (rr // 3)
-            if rr < 3 or 6 <= rr < 9:  # identity block: row rr's one, then the next block's columns
-                Qx[rr] += vx
-                for j in range(NX):
-                    Qxx[rr, j] += VA[rr, j]
-                i0 += 3
-            for i in range(i0, NX):
-                a = Ak[rr, i]
-                Qx[i] += a * vx
-                for j in range(NX):
-                    Qxx[i, j] += a * VA[rr, j]
+            d = 2.0 * tk * q[i]
+            g = d * (xs[k, i] - xr[k, i])
+            c = _unit12(i, d)
+            blk = i // 3
+            if blk == 0:
+                c = _add12(c, VA, i)
+                g += Vx[i]
+            elif blk == 1:
+                for rr in range(6):
+                    a = Ak[rr, i]
+                    c = _ax12_tail9(c, a, VA, rr)
+                    g += a * Vx[rr]
+            elif blk == 2:
+                for rr in range(6):
+                    a = Ak[rr, i]
+                    c = _ax12_tail6(c, a, VA, rr)
+                    g += a * Vx[rr]
+                c = _add12(c, VA, i)
+                g += Vx[i]
+            else:
+                for rr in range(NX):
+                    a = Ak[rr, i]
+                    c = _ax12_tail3(c, a, VA, rr)
+                    g += a * Vx[rr]
+            _st12(Qxx, i, c)
+            Qx[i] = g
         # Qu = tau l_u + C_u + B^T V'x
         for j in range(NU):
             s = lu[j]
@@ -281,25 +378,32 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
             Qu[j] = s
         # VB = (V'xx + gamma I) B
         for i in range(NX):
-            for j in range(NU):
-                VB[i, j] = gamma * Bk[i, j]
+            b = (gamma * Bk[i, 0], gamma * Bk[i, 1], gamma * Bk[i, 2], gamma * Bk[i, 3])
             for rr in range(NX):
-                v = Vxx[i, rr]
-                for j in range(NU):
-                    VB[i, j] += v * Bk[rr, j]
+                b = _ax4(b, Vxx[i, rr], Bk, rr)
+            VB[i, 0] = b[0]
+            VB[i, 1] = b[1]
+            VB[i, 2] = b[2]
+            VB[i, 3] = b[3]
         # Q~uu = tau l_uu + C_uu + B^T (V'xx + gamma I) B ; Q~ux = B^T (V'xx + gamma I) A  (Eq. 21)
         for a in range(NU):
-            for j in range(NX):
-                Qux[a, j] = 0.0
-        for rr in range(NX):
-            j0 = 3 * (rr // 3)
-            for a in range(NU):
-                ba = Bk[rr, a]
-                va = VB[rr, a]
-                for b in range(NU):
-                    Quu[a, b] += ba * VB[rr, b]
-                for j in range(j0, NX):
-                    Qux[a, j] += va * Ak[rr, j]
+            b = (Quu[a, 0], Quu[a, 1], Quu[a, 2], Quu[a, 3])
+            for rr in range(NX):
+                b = _ax4(b, Bk[rr, a], VB, rr)
+            Quu[a, 0] = b[0]
+            Quu[a, 1] = b[1]
+            Quu[a, 2] = b[2]
+            Quu[a, 3] = b[3]
+            c = (0.0,) * 12
+            for rr in range(3):
+                c = _ax12(c, VB[rr, a], Ak, rr)
+            for rr in range(3, 6):
+                c = _ax12_tail9(c, VB[rr, a], Ak, rr)
+            for rr in range(6, 9):
+                c = _ax12_tail6(c, VB[rr, a], Ak, rr)
+            for rr in range(9, NX):
+                c = _ax12_tail3(c, VB[rr, a], Ak, rr)
+            _st12(Qux, a, c)
         for a in range(NU):
             for b in range(a + 1, NU):
                 m = 0.5 * (Quu[a, b] + Quu[b, a])
@@ -340,17 +444,26 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
                 s += Qux[a, i] * kk[a]
             Vx[i] = s
             probe += s
-        # VA <- Q~ux^T K, then V_xx = Q_xx + sym(Q~ux^T K)
+        # VA <- Q~ux^T K (symmetric: its upper part, by block as Qxx), then V_xx = Q_xx + Q~ux^T K
+        # from the upper parts, mirrored
+        Kk = K[k]
         for i in range(NX):
-            for j in range(NX):
-                VA[i, j] = 0.0
+            c = (0.0,) * 12
+            blk = i // 3
             for a in range(NU):
                 qa = Qux[a, i]
-                for j in range(NX):
-                    VA[i, j] += qa * K[k, a, j]
+                if blk == 0:
+                    c = _ax12(c, qa, Kk, a)
+                elif blk == 1:
+                    c = _ax12_tail9(c, qa, Kk, a)
+                elif blk == 2:
+                    c = _ax12_tail6(c, qa, Kk, a)
+                else:
+                    c = _ax12_tail3(c, qa, Kk, a)
+            _st12(VA, i, c)
         for i in range(NX):
             for j in range(i, NX):
-                v = 0.5 * (Qxx[i, j] + Qxx[j, i]) + 0.5 * (VA[i, j] + VA[j, i])
+                v = Qxx[i, j] + VA[i, j]
                 Vxx[i, j] = v
                 Vxx[j, i] = v
                 probe += v
@@ -360,8 +473,9 @@ def _backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff, 
 
 
 @njit(**JIT)
-def _forward(x0, xs, us, K, kff, eps, xs_new, us_new, prm, h, scratch):
-    """Eq. (23): u^_k = u_k + eps k_k + K_k (x^_k - x_k), x^_{k+1} = F(x^_k, u^_k)."""
+def _forward(x0, xs, us, K, kff, eps, xs_new, us_new, prm, h, scratch, lin, A, B, jscratch):
+    """Eq. (23): u^_k = u_k + eps k_k + K_k (x^_k - x_k), x^_{k+1} = F(x^_k, u^_k); with lin the
+    Jacobians of the new plan into A, B as well (the next iteration's linearization)."""
     N = us.shape[0]
     for i in range(NX):
         xs_new[0, i] = x0[i]
@@ -371,7 +485,10 @@ def _forward(x0, xs, us, K, kff, eps, xs_new, us_new, prm, h, scratch):
             for i in range(NX):
                 s += K[k, j, i] * (xs_new[k, i] - xs[k, i])
             us_new[k, j] = s
-        rk4_step(xs_new[k], us_new[k], prm, h, xs_new[k + 1], scratch)
+        if lin:
+            rk4_step_jac(xs_new[k], us_new[k], prm, h, xs_new[k + 1], A[k], B[k], scratch, jscratch)
+        else:
+            rk4_step(xs_new[k], us_new[k], prm, h, xs_new[k + 1], scratch)
 
 
 @njit(**JIT)
@@ -412,40 +529,48 @@ def _regularized_backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A,
 
 @njit(**JIT)
 def _line_search(x0, xs, us, K, kff, J, dJ, xs_new, us_new, xr, ur, q, r, qf, tau, umin, umax, lam, mu,
-                 prm, h, cfg, stats, scratch):
+                 prm, h, cfg, stats, scratch, lin, A, B, jscratch):
     """Backtracking on eps with the ratio z of Eq. (24); the accepted plan is left in (xs_new,
-    us_new). Returns (accepted, its cost)."""
+    us_new). lin: the full step (eps_initial) also linearizes its plan into A, B (A, B are free:
+    the backward pass is done). Returns (accepted, its cost, A, B hold the accepted plan's
+    Jacobians)."""
     eps = cfg[C_EPS0]
+    first = True
     while eps >= cfg[C_EPS_MIN]:
         stats[S_LS_TRIES] += 1.0
-        _forward(x0, xs, us, K, kff, eps, xs_new, us_new, prm, h, scratch)
+        with_lin = lin and first
+        _forward(x0, xs, us, K, kff, eps, xs_new, us_new, prm, h, scratch, with_lin, A, B, jscratch)
+        first = False
         Jn = plan_cost(xs_new, us_new, xr, ur, q, r, qf, tau, umin, umax, lam, mu)
         expected = -(eps * dJ[0] + eps * eps * dJ[1])
         if _finite(Jn) and expected > 0.0:
             z = (J - Jn) / expected
             if z > cfg[C_Z_MIN] and Jn < J:
-                return True, Jn
+                return True, Jn, with_lin
         eps *= cfg[C_EPS_FACTOR]
-    return False, J
+    return False, J, False
 
 
 @njit(**JIT)
 def _iteration(x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff,
-               xs_new, us_new, prm, h, cfg, stats, scratch, jscratch, bw, dJ, J, gamma):
-    """One AL-iLQR iteration (Algorithm 1, lines 6-15). Returns (status, J, gamma): ST_MAX_ITER
-    (step taken), ST_LINE_SEARCH_FAILED (plan unchanged) or a final status (ST_OK, ST_NON_FINITE,
-    ST_REG_CAP)."""
-    _linearize(xs, us, prm, h, A, B, xs_new[0], scratch, jscratch)
+               xs_new, us_new, prm, h, cfg, stats, scratch, jscratch, bw, dJ, J, gamma, linearized, more):
+    """One AL-iLQR iteration (Algorithm 1, lines 6-15). Returns (status, J, gamma, A and B hold
+    the Jacobians of the plan): status ST_MAX_ITER (step taken), ST_LINE_SEARCH_FAILED (plan
+    unchanged) or a final status (ST_OK, ST_NON_FINITE, ST_REG_CAP). linearized: A, B already
+    hold the plan's Jacobians; more: another iteration follows (the line search's full step
+    linearizes its plan for it)."""
+    if not linearized:
+        _linearize(xs, us, prm, h, A, B, xs_new[0], scratch, jscratch)
     status, gamma = _regularized_backward(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff,
                                           gamma, bw, dJ, cfg, stats)
     if status != ST_MAX_ITER:
-        return status, J, gamma
+        return status, J, gamma, True
     expected_full = -(dJ[0] + dJ[1])
     stats[S_EXPECTED] = expected_full
     if expected_full < cfg[C_CONV_TOL] * (1.0 + abs(J)):
-        return ST_OK, J, gamma
-    accepted, Jn = _line_search(x0, xs, us, K, kff, J, dJ, xs_new, us_new, xr, ur, q, r, qf, tau, umin, umax,
-                                lam, mu, prm, h, cfg, stats, scratch)
+        return ST_OK, J, gamma, True
+    accepted, Jn, lin_new = _line_search(x0, xs, us, K, kff, J, dJ, xs_new, us_new, xr, ur, q, r, qf, tau, umin,
+                                         umax, lam, mu, prm, h, cfg, stats, scratch, more, A, B, jscratch)
     if accepted:
         for k in range(xs.shape[0]):
             for i in range(NX):
@@ -463,22 +588,23 @@ def _iteration(x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, 
         gamma = max(cfg[C_GAMMA_MIN], gamma * cfg[C_GAMMA_FACTOR])
         stats[S_REG_RAISES] += 1.0
         if gamma > cfg[C_GAMMA_MAX]:
-            return ST_REG_CAP, J, gamma
+            return ST_REG_CAP, J, gamma, False
         status = ST_LINE_SEARCH_FAILED
     # Algorithm 1 line 15: update the multipliers when the plan violates a bound
     if cfg[C_AL_UPDATE] > 0.0 and max_violation(us, umin, umax) > cfg[C_VIOL_TOL]:
         _al_update(us, umin, umax, lam, mu, cfg[C_KAPPA], cfg[C_MU_MAX], cfg[C_VIOL_TOL])
         stats[S_AL_UPDATES] += 1.0
         J = plan_cost(xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu)
-    return status, J, gamma
+    return status, J, gamma, lin_new
 
 
 @njit(**JIT)
 def al_ilqr(x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff,
-            xs_new, us_new, prm, h, cfg, stats, scratch, jscratch, bw, dJ):
+            xs_new, us_new, prm, h, cfg, stats, scratch, jscratch, bw, dJ, linearized):
     """Algorithm 1, lines 5-21: AL-iLQR iterations on the plan (xs, us), in place.
 
-    On entry xs must be the rollout of us from x0. On exit (xs, us) is the best plan found,
+    On entry xs must be the rollout of us from x0 (linearized: and A, B its Jacobians,
+    ``rollout_lin``). On exit (xs, us) is the best plan found,
     K, kff its gains, lam/mu updated. stats receives status, iterations, cost, etc. The loop ends
     in one place: the iteration budget is used or an iteration returned a final status.
     """
@@ -495,8 +621,9 @@ def al_ilqr(x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff
     it = 0
     while it < max_iter and (status == ST_MAX_ITER or status == ST_LINE_SEARCH_FAILED):
         it += 1
-        status, J, gamma = _iteration(x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff,
-                                      xs_new, us_new, prm, h, cfg, stats, scratch, jscratch, bw, dJ, J, gamma)
+        status, J, gamma, linearized = _iteration(x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B,
+                                                  K, kff, xs_new, us_new, prm, h, cfg, stats, scratch, jscratch,
+                                                  bw, dJ, J, gamma, linearized, it < max_iter)
     stats[S_STATUS] = status
     stats[S_ITERS] = it
     stats[S_COST] = J
@@ -639,8 +766,9 @@ class ILQRSolver:
         """Iterate from the current plan (self.us, rolled out from x0 here) toward the reference."""
         t0 = time.perf_counter()
         self.x0[:] = x0
-        rollout(self.x0, self.us, self.xs, self.xs_new, self.K, 0.0, self.prm, self.h, self.scratch)
-        return self._iterate(max_iter, t0)
+        rollout_lin(self.x0, self.us, self.xs, self.xs_new, self.K, 0.0, self.prm, self.h, self.A, self.B,
+                    self.scratch, self.jscratch)
+        return self._iterate(max_iter, t0, True)
 
     def cfg_with(self, max_iter: int) -> np.ndarray:
         """The kernel's settings array with another iteration budget (a copy)."""
@@ -648,11 +776,11 @@ class ILQRSolver:
         cfg[C_MAX_ITER] = max_iter
         return cfg
 
-    def _iterate(self, max_iter: int | None, t0: float) -> SolveResult:
+    def _iterate(self, max_iter: int | None, t0: float, linearized: bool = False) -> SolveResult:
         al_ilqr(self.x0, self.xs, self.us, self.xr, self.ur, self.q, self.r, self.qf, self.tau,
                 self.umin, self.umax, self.lam, self.mu, self.A, self.B, self.K, self.kff,
                 self.xs_new, self.us_new, self.prm, self.h, self.cfg if max_iter is None else self.cfg_with(max_iter),
-                self.stats, self.scratch, self.jscratch, self.bw, self.dJ)
+                self.stats, self.scratch, self.jscratch, self.bw, self.dJ, linearized)
         return self.result(t0)
 
     def result(self, t0: float) -> SolveResult:

@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from offboard.config import Section, default_config_dir, group, load_dataclass, load_yaml, setting
-from offboard.control.ilqr import ILQRSolver, SolveResult, SolverSettings, _finite, al_ilqr, rollout, tau_schedule
+from offboard.control.ilqr import ILQRSolver, SolveResult, SolverSettings, _finite, al_ilqr, rollout_lin, tau_schedule
 from offboard.control.rate_lag import RateLagConfig, RateLagIdentifier
 from offboard.estimation import DisturbanceEstimator, EstimationConfig, Estimates
 from offboard.estimation.ekf import SC_T
@@ -192,9 +192,9 @@ def _replan(shift, elapsed, fb, mu0, x, x0, xs, us, xr, ur, q, r, qf, tau, umin,
         _shift(xs, us, K, lam, mu, xs_fb, mu0)
     elif shift == 2:
         _shift_frac(xs, us, K, lam, mu, xs_fb, elapsed)
-    rollout(x0, us, xs, xs_fb, K, fb, prm, h, scratch)
+    rollout_lin(x0, us, xs, xs_fb, K, fb, prm, h, A, B, scratch, jscratch)
     al_ilqr(x0, xs, us, xr, ur, q, r, qf, tau, umin, umax, lam, mu, A, B, K, kff,
-            xs_new, us_new, prm, h, cfg, stats, scratch, jscratch, bw, dJ)
+            xs_new, us_new, prm, h, cfg, stats, scratch, jscratch, bw, dJ, True)
     for j in range(NU):
         u_raw[j] = us[0, j]
     _clip_into(u_raw, umin, umax, u_out)

@@ -143,14 +143,17 @@ NJ0 = 3
 
 
 @njit(**JIT)
-def _jc_mult(x, u, prm, M, S, fout):
-    """S = Jx(x, u) @ M + [0 | Ju(x, u)] for M (12, 16), using the sparsity of Eq. (1);
-    fout = f(x, u) of Eq. (1) from the same trigonometry. Columns from NJ0 on (the others are
-    zero: ``rk4_step_jac``); M's rows from 3 on (Jx's position columns are zero).
+def _jc_stage(x, u, prm, P, c, first, S, fout):
+    """One RK4 stage of the variational equations, row by row (contiguous columns NJ0..15):
+    S = Jx(x, u) (I + c P) + [0 | Ju(x, u)] (the stage's state map I + c P, P the previous stage's
+    S; first: the map is [I | 0]), using the sparsity of Eq. (1); fout = f(x, u) of Eq. (1) from
+    the same trigonometry. Columns below NJ0 are never written (they are zero: ``rk4_step_jac``);
+    P's rows from 3 on are read (Jx's position columns are zero).
 
     Jx has nonzeros only in: d pos_dot/d vel (I), d acc/d angles (3x3), d angles_dot/d rates (I),
-    d rates_dot/d rates (3x3), and d acc_xy/d vel_xy (-c/m) when the drag slot is set. Ju has nonzeros in the acceleration rows (the thrust direction,
-    equal for all rotors) and the angular-acceleration rows (constant mixer).
+    d rates_dot/d rates (3x3), and d acc_xy/d vel_xy (-c/m) when the drag slot is set. Ju has
+    nonzeros in the acceleration rows (the thrust direction, equal for all rotors) and the
+    angular-acceleration rows (constant mixer).
     """
     m = prm[0]
     Ix = prm[2]
@@ -170,9 +173,6 @@ def _jc_mult(x, u, prm, M, S, fout):
     d0 = cphi * sth * cpsi + sphi * spsi  # thrust direction in the world (Eq. 1)
     d1 = cphi * sth * spsi - sphi * cpsi
     d2 = cphi * cth
-    t0 = d0 * alpha / m
-    t1 = d1 * alpha / m
-    t2 = d2 * alpha / m
     Mx = alpha * L * _g_dot(prm, 1, u)
     My = alpha * L * _g_dot(prm, 2, u)
     Mz = beta * _g_dot(prm, 3, u)
@@ -182,9 +182,9 @@ def _jc_mult(x, u, prm, M, S, fout):
     fout[3] = d0 * Fm + prm[P_FORCE] / m
     fout[4] = d1 * Fm + prm[P_FORCE + 1] / m
     fout[5] = d2 * Fm - g + prm[P_FORCE + 2] / m
+    cd = prm[P_DRAG] / m
     drag = prm[P_DRAG] != 0.0
     if drag:
-        cd = prm[P_DRAG] / m
         fout[3] -= cd * x[3]
         fout[4] -= cd * x[4]
     fout[6] = x[9]
@@ -202,57 +202,86 @@ def _jc_mult(x, u, prm, M, S, fout):
     a12 = (cphi * sth * cpsi + sphi * spsi) * Fm
     a20 = -sphi * cth * Fm
     a21 = -cphi * sth * Fm
-    a22 = 0.0
-    # thrust direction per unit u (t0, t1, t2 above): d acc / d u_j = t G[0, j]
     # d rates_dot / d rates
-    p = x[9]
-    q = x[10]
-    r = x[11]
     c1 = (Iy - Iz) / Ix
     c2 = (Iz - Ix) / Iy
     c3 = (Ix - Iy) / Iz
-    w01 = c1 * r
-    w02 = c1 * q
-    w10 = c2 * r
-    w12 = c2 * p
-    w20 = c3 * q
-    w21 = c3 * p
-    ncol = M.shape[1]
-    for j in range(NJ0, ncol):
-        m6 = M[6, j]
-        m7 = M[7, j]
-        m8 = M[8, j]
-        m9 = M[9, j]
-        m10 = M[10, j]
-        m11 = M[11, j]
-        S[0, j] = M[3, j]
-        S[1, j] = M[4, j]
-        S[2, j] = M[5, j]
-        S[3, j] = a00 * m6 + a01 * m7 + a02 * m8
-        S[4, j] = a10 * m6 + a11 * m7 + a12 * m8
-        S[5, j] = a20 * m6 + a21 * m7 + a22 * m8
-        S[6, j] = m9
-        S[7, j] = m10
-        S[8, j] = m11
-        S[9, j] = w01 * m10 + w02 * m11
-        S[10, j] = w10 * m9 + w12 * m11
-        S[11, j] = w20 * m9 + w21 * m10
-    if drag:  # d acc_xy / d v_xy = -c/m
-        for j in range(NJ0, ncol):
-            S[3, j] -= cd * M[3, j]
-            S[4, j] -= cd * M[4, j]
+    w01 = c1 * x[11]
+    w02 = c1 * x[10]
+    w10 = c2 * x[11]
+    w12 = c2 * x[9]
+    w20 = c3 * x[10]
+    w21 = c3 * x[9]
+    nc = S.shape[1]
+    if first:
+        for r in range(NX):
+            for j in range(NJ0, nc):
+                S[r, j] = 0.0
+    else:  # the rows of Jx c P (Jx's nonzeros only)
+        for j in range(NJ0, nc):
+            p3 = c * P[3, j]
+            p4 = c * P[4, j]
+            S[0, j] = p3
+            S[1, j] = p4
+            S[2, j] = c * P[5, j]
+            p6 = c * P[6, j]
+            p7 = c * P[7, j]
+            p8 = c * P[8, j]
+            S[3, j] = a00 * p6 + a01 * p7 + a02 * p8
+            S[4, j] = a10 * p6 + a11 * p7 + a12 * p8
+            S[5, j] = a20 * p6 + a21 * p7
+            p9 = c * P[9, j]
+            p10 = c * P[10, j]
+            p11 = c * P[11, j]
+            S[6, j] = p9
+            S[7, j] = p10
+            S[8, j] = p11
+            S[9, j] = w01 * p10 + w02 * p11
+            S[10, j] = w10 * p9 + w12 * p11
+            S[11, j] = w20 * p9 + w21 * p10
+            if drag:  # d acc_xy / d v_xy = -c/m
+                S[3, j] -= cd * p3
+                S[4, j] -= cd * p4
+    # + Jx I: its nonzeros placed
+    S[0, 3] += 1.0
+    S[1, 4] += 1.0
+    S[2, 5] += 1.0
+    S[3, 6] += a00
+    S[3, 7] += a01
+    S[3, 8] += a02
+    S[4, 6] += a10
+    S[4, 7] += a11
+    S[4, 8] += a12
+    S[5, 6] += a20
+    S[5, 7] += a21
+    S[6, 9] += 1.0
+    S[7, 10] += 1.0
+    S[8, 11] += 1.0
+    S[9, 10] += w01
+    S[9, 11] += w02
+    S[10, 9] += w10
+    S[10, 11] += w12
+    S[11, 9] += w20
+    S[11, 10] += w21
+    if drag:
+        S[3, 3] -= cd
+        S[4, 4] -= cd
+    # + [0 | Ju]: thrust direction per unit u, d acc / d u_j = d alpha G[0, j] / m; mixer rows
+    t0 = d0 * alpha / m
+    t1 = d1 * alpha / m
+    t2 = d2 * alpha / m
     kx = alpha * L / Ix
     ky = alpha * L / Iy
     kz = beta / Iz
     for j in range(NU):
-        c = NX + j
+        col = NX + j
         g0 = prm[P_ALLOC + j]
-        S[3, c] += t0 * g0
-        S[4, c] += t1 * g0
-        S[5, c] += t2 * g0
-        S[9, c] += kx * prm[P_ALLOC + 4 + j]
-        S[10, c] += ky * prm[P_ALLOC + 8 + j]
-        S[11, c] += kz * prm[P_ALLOC + 12 + j]
+        S[3, col] += t0 * g0
+        S[4, col] += t1 * g0
+        S[5, col] += t2 * g0
+        S[9, col] += kx * prm[P_ALLOC + 4 + j]
+        S[10, col] += ky * prm[P_ALLOC + 8 + j]
+        S[11, col] += kz * prm[P_ALLOC + 12 + j]
 
 
 @njit(**JIT)
@@ -261,8 +290,8 @@ def rk4_step_jac(x, u, prm, h, out, A, B, scratch, jscratch):
 
     RK4 differentiated stage by stage (the variational equations integrated by the same RK4):
     S_i = d k_i / d[x, u] = J(x_i) (d x_i / d[x, u]) + [0 | Ju(x_i)], with x_1 = x,
-    x_2 = x + h/2 k_1, x_3 = x + h/2 k_2, x_4 = x + h k_3.
-    scratch: (5, 12); jscratch: (5, 12, 16) holding S1..S4 and the stage map M.
+    x_2 = x + h/2 k_1, x_3 = x + h/2 k_2, x_4 = x + h k_3 (so d x_i / d[x, u] = [I | 0] + c S_{i-1}).
+    scratch: (5, 12); jscratch: (5, 12, 16) holding S1..S4.
     """
     k1 = scratch[0]
     k2 = scratch[1]
@@ -273,38 +302,16 @@ def rk4_step_jac(x, u, prm, h, out, A, B, scratch, jscratch):
     S2 = jscratch[1]
     S3 = jscratch[2]
     S4 = jscratch[3]
-    M = jscratch[4]
-    nc = NX + NU
-    # stage 1: M = [I | 0] (columns from NJ0, rows from 3: all that _jc_mult reads)
-    for i in range(3, NX):
-        for j in range(NJ0, nc):
-            M[i, j] = 0.0
-        M[i, i] = 1.0
-    _jc_mult(x, u, prm, M, S1, k1)
-    # stage 2
+    _jc_stage(x, u, prm, S1, 0.0, True, S1, k1)
     for i in range(NX):
         xt[i] = x[i] + 0.5 * h * k1[i]
-    for i in range(3, NX):
-        for j in range(NJ0, nc):
-            M[i, j] = 0.5 * h * S1[i, j]
-        M[i, i] += 1.0
-    _jc_mult(xt, u, prm, M, S2, k2)
-    # stage 3
+    _jc_stage(xt, u, prm, S1, 0.5 * h, False, S2, k2)
     for i in range(NX):
         xt[i] = x[i] + 0.5 * h * k2[i]
-    for i in range(3, NX):
-        for j in range(NJ0, nc):
-            M[i, j] = 0.5 * h * S2[i, j]
-        M[i, i] += 1.0
-    _jc_mult(xt, u, prm, M, S3, k3)
-    # stage 4
+    _jc_stage(xt, u, prm, S2, 0.5 * h, False, S3, k3)
     for i in range(NX):
         xt[i] = x[i] + h * k3[i]
-    for i in range(3, NX):
-        for j in range(NJ0, nc):
-            M[i, j] = h * S3[i, j]
-        M[i, i] += 1.0
-    _jc_mult(xt, u, prm, M, S4, k4)
+    _jc_stage(xt, u, prm, S3, h, False, S4, k4)
     h6 = h / 6.0
     for i in range(NX):
         out[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
