@@ -482,3 +482,30 @@ def test_estimation_needs_derivative_tables(params):
     with pytest.raises(ValueError, match="derivative tables"):
         MPC(params, ControllerConfig.load(), ref)
     MPC(params, cfg_est(enabled=False), ref)  # the estimation-free path needs only x_d, u_d
+
+
+_HASH_SNIPPET = """
+import hashlib, sys
+import numpy as np
+from offboard.control.closed_loop import fly_paper_helix
+from offboard.control.mpc import ControllerConfig
+from offboard.model.params import VehicleParams
+c = ControllerConfig.load()
+run = fly_paper_helix(VehicleParams.load(), c.with_(estimation=c.estimation.with_(enabled=False)), 20.0)
+print(hashlib.sha256(np.ascontiguousarray(run.u).tobytes()).hexdigest())
+"""
+
+
+@pytest.mark.slow  # a fresh compile of the MPC's kernels: ~30 s
+def test_same_bits_compiled_afresh_and_from_the_cache(tmp_path):
+    """The kernels give the same plan when compiled in the process and when loaded from numba's
+    cache (LLVM's choices in a loop once made them differ): two processes on one empty cache folder."""
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    runs = [subprocess.run([sys.executable, "-c", _HASH_SNIPPET], env=env, capture_output=True, text=True,
+                           check=True, timeout=600).stdout.strip() for _ in range(2)]
+    assert runs[0] == runs[1]
+    if _same_toolchain():
+        assert runs[0] == BASE_FINGERPRINT["helix_flatness"][0]
