@@ -168,3 +168,35 @@ def test_plan_cost_counts_al_penalty(params):
     c = plan_cost(xs, us, xs, np.full((N, NU), params.u_hover), np.ones(NX), np.ones(NU), np.ones(NX),
                   np.ones(N), np.zeros(NU), np.full(NU, 7.0), z, np.ones((N, 2 * NU)))
     assert c == pytest.approx(0.5 + (8.0 - params.u_hover) ** 2)
+
+
+def test_rollouts_linearized_in_the_same_pass_match_the_separate_linearization(params, rng):
+    """``rollout_lin`` and the line search's full step with ``lin`` give the states of the plain
+    RK4 passes and the Jacobians ``_linearize`` computes at them (what the next iteration uses)."""
+    from offboard.control.ilqr import _forward, rollout, rollout_lin
+    s = make_solver(params, N=25)
+    x0 = rng.normal(scale=0.3, size=NX)
+    us = initial_sequence("hover", s.N, s.h, params) + rng.normal(scale=0.3, size=(s.N, NU))
+    xs_plain, xs_lin = np.zeros((s.N + 1, NX)), np.zeros((s.N + 1, NX))
+    rollout(x0, us.copy(), xs_plain, xs_plain, s.K, 0.0, s.prm, s.h, s.scratch)
+    rollout_lin(x0, us.copy(), xs_lin, xs_lin, s.K, 0.0, s.prm, s.h, s.A, s.B, s.scratch, s.jscratch)
+    np.testing.assert_allclose(xs_lin, xs_plain, rtol=0, atol=1e-12)
+    A_ref, B_ref = np.zeros_like(s.A), np.zeros_like(s.B)
+    _linearize(xs_lin, us, s.prm, s.h, A_ref, B_ref, np.zeros(NX), s.scratch, s.jscratch)
+    np.testing.assert_allclose(s.A, A_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(s.B, B_ref, rtol=0, atol=1e-12)
+    # a forward pass (Eq. 23) with gains: the same with and without the Jacobians
+    K = rng.normal(scale=0.1, size=s.K.shape)
+    kff = rng.normal(scale=0.1, size=s.kff.shape)
+    out = []
+    for lin in (False, True):
+        xs_new, us_new = np.zeros_like(xs_lin), np.zeros_like(us)
+        A, B = np.zeros_like(s.A), np.zeros_like(s.B)
+        _forward(x0, xs_lin, us, K, kff, 0.5, xs_new, us_new, s.prm, s.h, s.scratch, lin, A, B, s.jscratch)
+        out.append((xs_new, us_new, A, B))
+    np.testing.assert_allclose(out[1][0], out[0][0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[1][1], out[0][1], rtol=0, atol=1e-12)  # through K (x^ - x)
+    _linearize(out[1][0], out[1][1], s.prm, s.h, A_ref, B_ref, np.zeros(NX), s.scratch, s.jscratch)
+    np.testing.assert_allclose(out[1][2], A_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[1][3], B_ref, rtol=0, atol=1e-12)
+    assert not out[0][2].any()  # without lin, A and B are not touched
