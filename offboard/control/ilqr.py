@@ -119,6 +119,16 @@ def max_violation(us, umin, umax):
 
 
 @njit(**JIT)
+def _add_feedback(us, xs, xs_ref_fb, K, fb_gain, k):
+    """us_k += fb_gain K_k (x_k - xs_ref_fb_k) (a rollout's feedback on a shifted plan)."""
+    for j in range(NU):
+        s = 0.0
+        for i in range(NX):
+            s += K[k, j, i] * (xs[k, i] - xs_ref_fb[k, i])
+        us[k, j] += fb_gain * s
+
+
+@njit(**JIT)
 def rollout(x0, us, xs, xs_ref_fb, K, fb_gain, prm, h, scratch):
     """xs = states of applying u_k + fb_gain K_k (x_k - xs_ref_fb_k); writes the applied us back."""
     N = us.shape[0]
@@ -126,11 +136,7 @@ def rollout(x0, us, xs, xs_ref_fb, K, fb_gain, prm, h, scratch):
         xs[0, i] = x0[i]
     for k in range(N):
         if fb_gain != 0.0:
-            for j in range(NU):
-                s = 0.0
-                for i in range(NX):
-                    s += K[k, j, i] * (xs[k, i] - xs_ref_fb[k, i])
-                us[k, j] += fb_gain * s
+            _add_feedback(us, xs, xs_ref_fb, K, fb_gain, k)
         rk4_step(xs[k], us[k], prm, h, xs[k + 1], scratch)
 
 
@@ -143,11 +149,7 @@ def rollout_lin(x0, us, xs, xs_ref_fb, K, fb_gain, prm, h, A, B, scratch, jscrat
         xs[0, i] = x0[i]
     for k in range(N):
         if fb_gain != 0.0:
-            for j in range(NU):
-                s = 0.0
-                for i in range(NX):
-                    s += K[k, j, i] * (xs[k, i] - xs_ref_fb[k, i])
-                us[k, j] += fb_gain * s
+            _add_feedback(us, xs, xs_ref_fb, K, fb_gain, k)
         rk4_step_jac(xs[k], us[k], prm, h, xs[k + 1], A[k], B[k], scratch, jscratch)
 
 
@@ -768,7 +770,7 @@ class ILQRSolver:
         self.x0[:] = x0
         rollout_lin(self.x0, self.us, self.xs, self.xs_new, self.K, 0.0, self.prm, self.h, self.A, self.B,
                     self.scratch, self.jscratch)
-        return self._iterate(max_iter, t0, True)
+        return self._iterate(max_iter, t0)
 
     def cfg_with(self, max_iter: int) -> np.ndarray:
         """The kernel's settings array with another iteration budget (a copy)."""
@@ -776,11 +778,12 @@ class ILQRSolver:
         cfg[C_MAX_ITER] = max_iter
         return cfg
 
-    def _iterate(self, max_iter: int | None, t0: float, linearized: bool = False) -> SolveResult:
+    def _iterate(self, max_iter: int | None, t0: float) -> SolveResult:
+        """The iterations on the plan ``rollout_lin`` left (states and Jacobians)."""
         al_ilqr(self.x0, self.xs, self.us, self.xr, self.ur, self.q, self.r, self.qf, self.tau,
                 self.umin, self.umax, self.lam, self.mu, self.A, self.B, self.K, self.kff,
                 self.xs_new, self.us_new, self.prm, self.h, self.cfg if max_iter is None else self.cfg_with(max_iter),
-                self.stats, self.scratch, self.jscratch, self.bw, self.dJ, linearized)
+                self.stats, self.scratch, self.jscratch, self.bw, self.dJ, True)
         return self.result(t0)
 
     def result(self, t0: float) -> SolveResult:
