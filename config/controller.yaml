@@ -34,6 +34,13 @@ rate_lag:                   # attitude_rate: body rates follow the setpoint late
   max_s: 0.1                # candidate lags 0, step_s, ..., max_s (docs/solver.md "Rate setpoint lead")
   step_s: 0.005
   average_time_s: 2.0       # squared prediction errors averaged over this time
+tracking:                   # docs/solver.md "Tracking weights": Table 1's weights acquire the reference,
+  enabled: true             #   stiffer ones track it once the vehicle is on it (gusts: 1.3 -> 0.9 cm)
+  position_weight_scale: 10.0   # x the position and velocity entries of q_diag while tracking
+  capture_error_m: 0.05     # tracking starts once the position error stayed below this ...
+  capture_time_s: 1.0       #   ... for this long
+  release_error_m: 0.3      # and ends when it grows past this (back to q_diag as given)
+  min_rate_hz: 40.0         # only while the MPC is stepped this fast (ticks between re-plans); 10 Hz: never
 estimation:                 # docs/estimation.md: offset-free MPC (force, torque, thrust scale estimated)
   enabled: true             # false = the estimation-free controller, bit for bit
   actuation_delay:          # setpoint sent -> acting at the rotors, beyond the measured state age

@@ -4,6 +4,7 @@ Plants are the paper's model with disturbances set through the same packed-param
 estimator feeds (``P_TSCALE``, ``P_FORCE``, ``P_TORQUE``, ``P_DRAG``) of a separate Model.
 """
 import hashlib
+from dataclasses import replace
 import math
 import time
 import tracemalloc
@@ -171,11 +172,16 @@ def _gust_helix_rmse_m(params, cfg, seed, dur=12.0, rate_hz=50.0, gust_n=0.15, t
 def test_gust_force_is_tracked_under_telemetry_noise(params):
     """0.5 m/s gusts (2 s) on 0.3 N s/m of drag, as config/sim_mismatch.yaml, with its EKF-level noise:
     the white acceleration the filter assumes competes with the force walk for the velocity
-    innovations. At 1 % g the helix stays within 15.5 mm RMSE (mean of 3 seeds: 13.4 mm); the former
-    5 % g (vibration counted as white acceleration) let the force estimate lag: 19.7 mm."""
+    innovations. With Table 1's weights throughout (tracking off) the helix stays within 15.5 mm
+    RMSE (mean of 3 seeds: 13.8 mm; the former 5 % g white acceleration: 19.7 mm); the tracking
+    weights (10x position and velocity once on the reference) bring it under 9.5 mm (7.7 mm)."""
     cfg = ControllerConfig.load()
-    rmse = [_gust_helix_rmse_m(params, cfg, seed) for seed in (1, 2, 3)]
-    assert np.mean(rmse) <= 0.0155, rmse
+    assert cfg.tracking.enabled
+    off = cfg.with_(tracking=replace(cfg.tracking, enabled=False))
+    rmse_off = [_gust_helix_rmse_m(params, off, seed) for seed in (1, 2, 3)]
+    rmse_on = [_gust_helix_rmse_m(params, cfg, seed) for seed in (1, 2, 3)]
+    assert np.mean(rmse_off) <= 0.0155, rmse_off
+    assert np.mean(rmse_on) <= 0.0095 and max(rmse_on) < 0.8 * min(rmse_off), (rmse_on, rmse_off)
 
 
 def test_bounded_under_noise_and_bad_telemetry(params, rng):
@@ -321,7 +327,10 @@ def test_disabled_is_bit_for_bit_the_estimation_free_controller(params, ref):
 
 
 def test_disabled_is_bit_for_bit_at_50_hz(params):
-    mpc = mpc_from_config(params, cfg_est(enabled=False), Helix(), 12.0)
+    """At 50 Hz the tracking weights (docs/solver.md "Tracking weights", after cd5b124) would engage:
+    with them off too, the controller of cd5b124 bit for bit."""
+    cfg = cfg_est(enabled=False)
+    mpc = mpc_from_config(params, cfg.with_(tracking=replace(cfg.tracking, enabled=False)), Helix(), 12.0)
     plant = Model(params, 0.02)
     x = np.zeros(NX)
     us = []

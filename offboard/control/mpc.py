@@ -27,6 +27,7 @@ from numba import njit
 
 from offboard.config import Section, default_config_dir, group, load_dataclass, load_yaml, setting
 from offboard.control.ilqr import ILQRSolver, SolveResult, SolverSettings, _finite, al_ilqr, rollout_lin, tau_schedule
+from offboard.control.capture import CaptureSchedule, TrackingConfig
 from offboard.control.rate_lag import RateLagConfig, RateLagIdentifier
 from offboard.estimation import DisturbanceEstimator, EstimationConfig, Estimates
 from offboard.estimation.ekf import SC_T
@@ -58,6 +59,7 @@ class ControllerConfig:
     solver: SolverSettings = group(SolverSettings, "")
     estimation: EstimationConfig = group(EstimationConfig, "estimation")
     rate_lag: RateLagConfig = group(RateLagConfig, "rate_lag")
+    tracking: TrackingConfig = group(TrackingConfig, "tracking")
 
     def tau(self) -> np.ndarray:
         return tau_schedule(self.tau_schedule, self.horizon, self.tau_alpha, self.tau_n)
@@ -296,6 +298,11 @@ class MPC:
         # attitude_rate: how late the vehicle's rates follow the commanded ones (docs/solver.md)
         self.rate_lag = RateLagIdentifier(config.rate_lag) if interface == "attitude_rate" else None
         self._t_knot0 = 0.0           # the time the last plan's first knot stands for
+        # tracking: the paper's weights to acquire the reference, stiffer ones on it (capture.py)
+        self.capture = CaptureSchedule(config.tracking)
+        self._q_paper = s.q.copy()
+        self._q_stiff = s.q.copy()
+        self._q_stiff[0:6] *= config.tracking.position_weight_scale
         self.reset()
 
     def reset(self) -> None:
@@ -305,6 +312,8 @@ class MPC:
         s.us[:] = initial_sequence(self.config.initial_sequence, self.N, self.T, self.params)
         s.K[:] = 0.0
         s.reset_multipliers()
+        self.capture.reset()
+        s.q[:] = self._q_paper
         self._started = False
         self._t_last = 0.0
         self._t_next = 0.0          # scheduled instant of the next re-plan
@@ -366,6 +375,10 @@ class MPC:
             self.reference.fill_estimated(t_plan, self.T, s.xr, s.ur, s.prm)
         else:
             self.reference.fill(t_s, self.T, s.xr, s.ur)
+        if self.config.tracking.enabled:
+            stiff = self.capture.update(t_s, math.sqrt((x[0] - s.xr[0, 0]) ** 2 + (x[1] - s.xr[0, 1]) ** 2
+                                                       + (x[2] - s.xr[0, 2]) ** 2), self._tick_dt)
+            s.q[:] = self._q_stiff if stiff else self._q_paper
         if self._started:
             shift = 1 if abs(elapsed - 1.0) < 1e-6 else 2
             fb = self._fb

@@ -87,6 +87,7 @@ def flight_summary(f) -> dict:
          "ekf_reset_offset": f.watch.offset_summary(),
          "events": st.events}
     s["estimates"] = f.estimates_summary()
+    s["tracking"] = f.mpc.capture.summary()
     s["csv_errors"] = f.runlog.write_errors
     if f.link.tlog is not None:
         s["tlog_frames"] = f.link.tlog.frames
