@@ -41,6 +41,7 @@ tracking:                   # docs/solver.md "Tracking weights": Table 1's weigh
   capture_time_s: 1.0       #   ... for this long
   release_error_m: 0.3      # and ends when it grows past this (back to q_diag as given)
   min_rate_hz: 40.0         # only while the MPC is stepped this fast (ticks between re-plans); 10 Hz: never
+                            # (and only with estimation enabled)
 estimation:                 # docs/estimation.md: offset-free MPC (force, torque, thrust scale estimated)
   enabled: true             # false = the estimation-free controller, bit for bit
   actuation_delay:          # setpoint sent -> acting at the rotors, beyond the measured state age

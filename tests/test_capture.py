@@ -124,3 +124,11 @@ def test_at_10_hz_the_tracking_weights_change_no_bit(params):
     on = fly_paper_helix(params, cfg, 20.0)
     off = fly_paper_helix(params, cfg.with_(tracking=replace(cfg.tracking, enabled=False)), 20.0)
     assert hashlib.sha256(on.u.tobytes()).digest() == hashlib.sha256(off.u.tobytes()).digest()
+
+
+def test_without_the_estimator_the_tracking_weights_never_engage(params):
+    cfg = ControllerConfig.load()
+    off = cfg.with_(estimation=cfg.estimation.with_(enabled=False))
+    mpc, _, q0 = _helix_50hz(params, off, seconds=8.0)
+    assert not mpc.capture.config.enabled and mpc.capture.captures == 0
+    assert np.all(q0 == cfg.q_diag[0])

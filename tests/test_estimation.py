@@ -327,10 +327,10 @@ def test_disabled_is_bit_for_bit_the_estimation_free_controller(params, ref):
 
 
 def test_disabled_is_bit_for_bit_at_50_hz(params):
-    """At 50 Hz the tracking weights (docs/solver.md "Tracking weights", after cd5b124) would engage:
-    with them off too, the controller of cd5b124 bit for bit."""
-    cfg = cfg_est(enabled=False)
-    mpc = mpc_from_config(params, cfg.with_(tracking=replace(cfg.tracking, enabled=False)), Helix(), 12.0)
+    """Also at 50 Hz, where the tracking weights (docs/solver.md "Tracking weights", after cd5b124)
+    would engage with the estimator: without it they never do."""
+    assert ControllerConfig.load().tracking.enabled
+    mpc = mpc_from_config(params, cfg_est(enabled=False), Helix(), 12.0)
     plant = Model(params, 0.02)
     x = np.zeros(NX)
     us = []

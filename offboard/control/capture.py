@@ -7,7 +7,9 @@ past 60 degrees and crashes. So the MPC plans with the paper's weights while it 
 reference and switches to the stiff ones once the position error has stayed below
 ``capture_error_m`` for ``capture_time_s``; it goes back to the paper's weights when the error grows
 past ``release_error_m`` (hysteresis: the switch cannot chatter). The stiff weights need the
-plan-plus-feedback ticks between re-plans: they are used only while the MPC is stepped at
+plan-plus-feedback ticks between re-plans and on the disturbance estimator's corrected model (with
+``estimation.enabled: false`` they are never used: 50 ms of motor lag then made the stiff loop
+oscillate, 365 mm on the helix with the actuator interface); they are used only while the MPC is stepped at
 ``min_rate_hz`` or faster (measured tick interval; at 10 Hz, one tick per re-plan, the stiff loop
 crashed 4 % of the robustness campaign's flights during tracking: docs/solver.md "Tracking weights").
 Time is the caller's (the MPC's reference time): no clock is read here.

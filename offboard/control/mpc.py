@@ -298,8 +298,9 @@ class MPC:
         # attitude_rate: how late the vehicle's rates follow the commanded ones (docs/solver.md)
         self.rate_lag = RateLagIdentifier(config.rate_lag) if interface == "attitude_rate" else None
         self._t_knot0 = 0.0           # the time the last plan's first knot stands for
-        # tracking: the paper's weights to acquire the reference, stiffer ones on it (capture.py)
-        self.capture = CaptureSchedule(config.tracking)
+        # tracking: the paper's weights to acquire the reference, stiffer ones on it (capture.py);
+        # only with the estimator, whose corrected model (disturbances, delay) the stiff loop leans on
+        self.capture = CaptureSchedule(config.tracking if est.enabled else replace(config.tracking, enabled=False))
         self._q_paper = s.q.copy()
         self._q_stiff = s.q.copy()
         self._q_stiff[0:6] *= config.tracking.position_weight_scale
@@ -375,7 +376,7 @@ class MPC:
             self.reference.fill_estimated(t_plan, self.T, s.xr, s.ur, s.prm)
         else:
             self.reference.fill(t_s, self.T, s.xr, s.ur)
-        if self.config.tracking.enabled:
+        if self.capture.config.enabled:
             stiff = self.capture.update(t_s, math.sqrt((x[0] - s.xr[0, 0]) ** 2 + (x[1] - s.xr[0, 1]) ** 2
                                                        + (x[2] - s.xr[0, 2]) ** 2), self._tick_dt)
             s.q[:] = self._q_stiff if stiff else self._q_paper
