@@ -144,14 +144,15 @@ def test_closed_loop_constant_disturbance_zero_steady_state(params, what):
     assert errs[False] >= 5e-3, errs
 
 
-def _gust_helix_rmse_m(params, cfg, seed, dur=12.0, rate_hz=50.0, gust_n=0.15, tau_s=2.0):
+def _gust_helix_rmse_m(params, cfg, seed, dur=12.0, rate_hz=50.0, gust_n=0.15, tau_s=2.0, noise=SIM_NOISE,
+                       rdiag=SIM_NOISE ** 2):
     """The helix at 50 Hz ticks against the model with a first-order (Ornstein-Uhlenbeck) gust force
-    of std gust_n per axis around (0.3, -0.2, 0) N, telemetry with SIM_NOISE (R matched); position
-    RMSE for t >= 5 s."""
+    of std gust_n per axis around (0.3, -0.2, 0) N, telemetry with white noise ``noise`` (R: rdiag,
+    None = the configured one); position RMSE for t >= 5 s."""
     mpc = mpc_from_config(params, cfg, Helix(), dur)
     T = 1.0 / rate_hz
     plant = Model(params, T)
-    mpc.estimator.set_telemetry_variance(SIM_NOISE ** 2)
+    mpc.estimator.set_telemetry_variance(rdiag)
     rng = np.random.default_rng(seed)
     a = math.exp(-T / tau_s)
     gust = np.zeros(3)
@@ -162,7 +163,7 @@ def _gust_helix_rmse_m(params, cfg, seed, dur=12.0, rate_hz=50.0, gust_n=0.15, t
         t = k * T
         gust = a * gust + gust_n * math.sqrt(1.0 - a * a) * rng.standard_normal(3)
         plant.prm[P_FORCE:P_FORCE + 3] = np.array([0.3, -0.2, 0.0]) + gust
-        r = mpc.step(x + rng.standard_normal(NX) * SIM_NOISE, t)
+        r = mpc.step(x + rng.standard_normal(NX) * noise, t)
         if t >= 5.0:
             err.append(np.linalg.norm(x[:3] - mpc.reference.at(np.array([t]))[0][0, :3]))
         x = plant.step(x, r.u)
@@ -453,6 +454,50 @@ def test_delay_is_identified_at_the_first_large_input_change(params):
             assert max(used) == 0.0, used
         else:
             assert used[-1] == pytest.approx(delay, abs=1e-9), used
+
+
+def _odometry(pose_diag, vel_diag):
+    """An ODOMETRY message with the given pose (x y z roll pitch yaw) and linear-velocity variances,
+    every other covariance entry NaN (as PX4 and sim_bridge send it)."""
+    from pymavlink.dialects.v20 import common as mavlink
+    pc, vc = [math.nan] * 21, [math.nan] * 21
+    for i, v in zip((0, 6, 11, 15, 18, 20), pose_diag):
+        pc[i] = v
+    for i, v in zip((0, 6, 11), vel_diag):
+        vc[i] = v
+    return mavlink.MAVLink_odometry_message(1, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, 0.0, 0.0,
+                                            0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, pc, vc, 0, 0, 0)
+
+
+def test_odometry_variance_takes_the_reported_diagonal(params):
+    """R per group from ODOMETRY: the largest reported variance; a reported 0 (a noiseless source)
+    is floored at EXACT_TELEMETRY_STD^2, not replaced by the configured EKF-level noise; NaN or a
+    negative entry keeps the configured group; the body rates (NaN from PX4) stay configured."""
+    from offboard.flight.estimation import EXACT_TELEMETRY_STD, odometry_variance
+    est = DisturbanceEstimator(params, ControllerConfig.load().estimation, 0.1)
+    default = est._rdiag_default
+    r = odometry_variance(_odometry([4e-6, 4e-6, 9e-6, 1e-6, 1e-6, 4e-6], [1e-4, 1e-4, 2e-4]), est)
+    assert r[0:3] == pytest.approx([9e-6] * 3) and r[3:6] == pytest.approx([2e-4] * 3)
+    assert r[6:9] == pytest.approx([4e-6] * 3) and np.array_equal(r[9:12], default[9:12])
+    r = odometry_variance(_odometry([0.0] * 6, [0.0] * 3), est)
+    assert np.array_equal(r[0:9], np.full(9, EXACT_TELEMETRY_STD ** 2)) and EXACT_TELEMETRY_STD <= 1e-4
+    r = odometry_variance(_odometry([math.nan, 0.0, 0.0, 1e-6, 1e-6, 1e-6], [-1.0, 1e-4, 1e-4]), est)
+    assert np.array_equal(r[0:6], default[0:6]) and r[6:9] == pytest.approx([1e-6] * 3)
+
+
+def test_noiseless_telemetry_is_trusted_against_gusts(params):
+    """A noiseless source reports zero variance: trusted as exact (R floored at 1e-5), the force
+    estimate follows the gusts of the helix test above as fast as its process noise allows,
+    RMSE 4.3-5.2 mm over three seeds, against 12-15 mm with the configured EKF-level R (2 cm,
+    5 cm/s) that the filter used before for a zero report."""
+    from offboard.flight.estimation import odometry_variance
+    cfg = ControllerConfig.load()
+    est = DisturbanceEstimator(params, cfg.estimation, 0.1)
+    exact = odometry_variance(_odometry([0.0] * 6, [0.0] * 3), est)
+    none = np.zeros(NX)
+    trusted = [_gust_helix_rmse_m(params, cfg, seed, noise=none, rdiag=exact) for seed in (1, 2, 3)]
+    configured = [_gust_helix_rmse_m(params, cfg, seed, noise=none, rdiag=None) for seed in (1, 2, 3)]
+    assert max(trusted) <= 0.007 and max(trusted) < 0.6 * min(configured), (trusted, configured)
 
 
 def test_estimation_config_is_strict(tmp_path):

@@ -88,10 +88,17 @@ class EstimateWatch:
                 "yaw_ned_deg": round(math.degrees(frames.yaw_paper_to_ned(self.frame_offset[8])), 3)}
 
 
+# A variance ODOMETRY reports below this 1-sigma (m, m/s, rad, rad/s) is taken as this: a noiseless source
+# (a simulator's truth) reports 0, and ODOMETRY's float32 fields resolve 1e-5 at 100 m or 100 m/s. The
+# filter then trusts the sample as what it is: its force estimate follows as fast as its process noise allows.
+EXACT_TELEMETRY_STD = 1e-5
+
+
 def odometry_variance(m, est) -> np.ndarray | None:
     """R (12,) from ODOMETRY's covariance diagonals (pose: x y z roll pitch yaw; velocity: vx vy vz
-    and the body rates); a group whose entries are not all finite and positive keeps the configured
-    value. The velocity and rate variances are used as they are for the world velocity and the
+    and the body rates); a group whose entries are not all finite and >= 0 (NaN: unknown) keeps the
+    configured value; reported variances are floored at ``EXACT_TELEMETRY_STD`` squared (0: exact).
+    The velocity and rate variances are used as they are for the world velocity and the
     Euler-angle rates (isotropic within a group: the largest entry of the group)."""
     pc = getattr(m, "pose_covariance", None)  # a message without the fields (not a lazy attribute)
     vc = getattr(m, "velocity_covariance", None)
@@ -100,8 +107,8 @@ def odometry_variance(m, est) -> np.ndarray | None:
     r = est._rdiag_default.copy()
     for k, (cov, idx) in enumerate(((pc, (0, 6, 11)), (vc, (0, 6, 11)), (pc, (15, 18, 20)), (vc, (15, 18, 20)))):
         vals = [float(cov[i]) for i in idx]
-        if all(math.isfinite(v) and v > 0.0 for v in vals):
-            r[3 * k:3 * k + 3] = max(vals)
+        if all(math.isfinite(v) and v >= 0.0 for v in vals):
+            r[3 * k:3 * k + 3] = max(max(vals), EXACT_TELEMETRY_STD ** 2)
     return r
 
 
