@@ -125,6 +125,17 @@ def test_an_empty_section_gives_the_dataclass_defaults(cls):
     assert load_dataclass(cls, Section({}, "x.yaml")) == cls()
 
 
+def test_shipped_controller_yaml_restates_the_dataclass_defaults():
+    """One home per default: a controller.yaml that leaves a key out gets what the shipped one says
+    (the dataclass default), not an older value."""
+    import dataclasses
+    shipped = ControllerConfig.load()
+    d = ControllerConfig()
+    for f in dataclasses.fields(shipped):
+        if f.name != "source":
+            assert getattr(shipped, f.name) == getattr(d, f.name), f.name
+
+
 def test_controller_required_keys_at_their_defaults_give_the_dataclass_defaults():
     from offboard.config import Section
     d = ControllerConfig()

@@ -24,7 +24,7 @@ from offboard.config import setting
 @dataclass(frozen=True)
 class TrackingConfig:
     """controller.yaml ``tracking:`` (keys relative to it)."""
-    enabled: bool = setting(False)
+    enabled: bool = setting(True)
     position_weight_scale: float = setting(10.0, lo=1.0, hi=1000.0)   # x Q's position and velocity entries
     capture_error_m: float = setting(0.05, lo=0.0, lo_open=True, hi=10.0)
     capture_time_s: float = setting(1.0, lo=0.0, hi=60.0)

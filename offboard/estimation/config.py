@@ -56,13 +56,13 @@ class EstimationConfig:
     force_range_fraction_of_weight: float = setting(0.5, "force.range_fraction_of_weight", **_POS)
     force_vertical_fraction: float = setting(0.0, "force.vertical_fraction", lo=0.0, hi=1.0)  # z vs x, y; 0: s only
     # torque (body frame)
-    torque_change_fraction_of_max: float = setting(0.05, "torque.change_fraction_of_max", lo=0.0, hi=10.0)
-    torque_change_time_s: float = setting(0.5, "torque.change_time_s", **_POS)
+    torque_change_fraction_of_max: float = setting(0.02, "torque.change_fraction_of_max", lo=0.0, hi=10.0)
+    torque_change_time_s: float = setting(5.0, "torque.change_time_s", **_POS)
     torque_prior_fraction_of_max: float = setting(0.05, "torque.prior_fraction_of_max", **_POS)
     torque_range_fraction_of_max: float = setting(0.3, "torque.range_fraction_of_max", **_POS)
     # thrust scale
-    thrust_scale_change: float = setting(0.1, "thrust_scale.change", lo=0.0, hi=10.0)
-    thrust_scale_change_time_s: float = setting(2.0, "thrust_scale.change_time_s", **_POS)
+    thrust_scale_change: float = setting(0.02, "thrust_scale.change", lo=0.0, hi=10.0)
+    thrust_scale_change_time_s: float = setting(10.0, "thrust_scale.change_time_s", **_POS)
     thrust_scale_prior_std: float = setting(0.3, "thrust_scale.prior_std", **_POS)
     thrust_scale_min: float = setting(0.4, "thrust_scale.min", **_POS)
     thrust_scale_max: float = setting(2.0, "thrust_scale.max", **_POS)
