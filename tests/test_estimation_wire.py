@@ -96,6 +96,25 @@ def test_guard_on_an_estimate_out_of_range(params, action):
         assert g.fallback_action == "hold" and "force" in g.fallback_reason
 
 
+def test_gusts_alone_noiseless_telemetry_trusted(tmp_path):
+    """config/sim_mismatch.yaml's wind alone (steady (2, 2, 0.5) m/s, 0.5 m/s gusts of 2 s on
+    0.3 N s/m of drag), no telemetry noise: the sim's ODOMETRY reports zero variances, which the
+    filter takes as exact (R floored at 1e-5) instead of the configured EKF-level 2 cm. The paper
+    helix at 50 Hz, attitude_rate: RMSE after 5 s below 7 mm (measured 4.67 mm; with the configured
+    R 11.0 mm), the drag learned within 15 % of the truth's 0.3 N s/m."""
+    wind = {"steady_ned_m_s": [2.0, 2.0, 0.5], "gust_std_m_s": 0.5, "gust_time_constant_s": 2.0,
+            "drag_coeff_n_s_m": 0.3}
+    c = yaml.safe_load((ROOT / "config" / "sim.yaml").read_text())
+    c["physics"]["wind"].update(wind)
+    sim = tmp_path / "gusts.yaml"
+    sim.write_text(yaml.safe_dump(c))
+    s = wire_flight(tmp_path, "helix.yaml", "attitude_rate", str(sim))
+    assert s["result"] == "completed", s["events"]
+    assert s["guard"]["fallback"] == 0
+    assert s["rmse_pos_m"] < 0.007, s["rmse_pos_m"]
+    assert s["estimates"]["drag_n_s_m"] == pytest.approx(0.3, rel=0.15), s["estimates"]
+
+
 def test_paper_helix_from_the_ground_under_the_shipped_mismatch(tmp_path):
     """The shipped config/sim_mismatch.yaml (heavier, weaker rotors, lag, delay, wind, telemetry
     noise), the paper helix from rest on the ground with the actuator interface at 50 Hz. The
@@ -104,7 +123,7 @@ def test_paper_helix_from_the_ground_under_the_shipped_mismatch(tmp_path):
     there when the collective reached the weight: the vehicle flipped at lift-off (pitch 1.14 rad),
     touched down, bounced and left the fence (RMSE 12 m). Now: on the ground the MPC's collective
     only (equal rotors), the filter follows the samples there, and the thrust scale starts from
-    the vehicle's hover thrust (MPC_THR_HOVER): completed, RMSE after 5 s below 50 mm."""
+    the vehicle's hover thrust (MPC_THR_HOVER): completed, RMSE after 5 s below 20 mm (7.9 mm)."""
     m = load_mission(ROOT / "config" / "missions" / "helix.yaml")
     params = VehicleParams.load()
     ctrl = ControllerConfig.load()
@@ -116,7 +135,7 @@ def test_paper_helix_from_the_ground_under_the_shipped_mismatch(tmp_path):
                 geofence=m.geofence, start_ned_m=m.start_ned_m)
     assert s["result"] == "completed", s["events"]
     assert s["guard"]["fallback"] == 0
-    assert s["rmse_pos_m"] < 0.05, s["rmse_pos_m"]
+    assert s["rmse_pos_m"] < 0.02, s["rmse_pos_m"]  # measured 7.9 mm (issue 9: <= 1 cm)
     assert s["preflight"]["thrust_scale_prior"] == pytest.approx(0.708, abs=0.01)
     with open(s["files"]["csv"]) as f:
         rows = [r for r in csv.DictReader(f) if r["phase"] == "mission"]
