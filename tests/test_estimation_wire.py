@@ -183,3 +183,33 @@ def test_paper_helix_from_the_ground_under_the_mismatch_seed_7(tmp_path):
     assert np.max(np.abs(x[t > t[lift], 6:8])) < 0.8
     soon = int(np.argmax(t >= t[lift] + 0.25))
     assert 0.035 <= delay_s[soon] <= 0.065, delay_s[lift:soon + 1]
+
+
+def _figure_truths():
+    """tools/estimation_figures.py's truths: config/sim_mismatch.yaml's differences one at a time (one
+    home for the table in docs/estimation.md and this test)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("estimation_figures", ROOT / "tools" / "estimation_figures.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+_FIG = _figure_truths()
+_ALONE = [name for name in _FIG.TRUTHS if not name.startswith("all of")]
+
+
+@pytest.mark.slow  # 40 lockstep flights: ~3 min on two workers
+@pytest.mark.parametrize("interface", ["attitude_rate", "actuator"])
+@pytest.mark.parametrize("mission", ["helix.yaml", "lemniscate.yaml"])
+@pytest.mark.parametrize("truth", _ALONE)
+def test_each_disturbance_alone_within_a_centimetre(tmp_path, truth, mission, interface):
+    """Issue 9: each of config/sim_mismatch.yaml's differences alone, lockstep 50 Hz, the shipped
+    controller: completed, no fallback, RMSE after 5 s within 1 cm (docs/estimation.md's table:
+    at most 5.4 mm, the gusts 4.0-5.1 mm, the telemetry noise 4.4-5.4 mm)."""
+    overrides, physics = _FIG.TRUTHS[truth]
+    sim = _FIG.sim_yaml(tmp_path, truth, overrides, physics)
+    s = wire_flight(tmp_path, mission, interface, sim)
+    assert s["result"] == "completed", s["events"]
+    assert s["guard"]["fallback"] == 0
+    assert s["rmse_pos_m"] <= 0.01, s["rmse_pos_m"]
