@@ -7,6 +7,7 @@ altitude/attitude PD on the attitude-rate interface, or the same through the act
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import resource
@@ -39,21 +40,35 @@ class LockstepPilot:
         self.acks: dict[int, int] = {}
         self.heartbeat = None
         self.last_time_us = -1
+        self._steps = collections.deque()   # the ODOMETRY of the datagram last read (a step's)
+        self.inside = []                    # ODOMETRY sent inside the step wait_odometry returned
 
     def close(self) -> None:
         self.sock.close()
 
+    def _read(self) -> list:
+        """One datagram's messages (raises socket.timeout); its ODOMETRY are kept as one step's."""
+        data, _ = self.sock.recvfrom(65535)
+        msgs = self.mav.parse_buffer(data) or []
+        odo = []
+        for m in msgs:
+            t = m.get_type()
+            if t == "COMMAND_ACK":
+                self.acks[m.command] = m.result
+            elif t == "HEARTBEAT":
+                self.heartbeat = m
+            elif t == "ODOMETRY":
+                odo.append(m)
+        self._steps.clear()      # only the datagram last read can hold the step a caller waits for
+        if odo:
+            self._steps.append(odo)
+        return msgs
+
     def _pump(self, want: str):
         """Read datagrams until a message of type `want` arrives; raises socket.timeout."""
         while True:
-            data, _ = self.sock.recvfrom(65535)
-            for m in self.mav.parse_buffer(data) or []:
-                t = m.get_type()
-                if t == "COMMAND_ACK":
-                    self.acks[m.command] = m.result
-                elif t == "HEARTBEAT":
-                    self.heartbeat = m
-                if t == want:
+            for m in self._read():
+                if m.get_type() == want:
                     return m
 
     def send(self, msg) -> None:
@@ -68,12 +83,16 @@ class LockstepPilot:
         return self.acks[cmd]
 
     def wait_odometry(self):
-        """The next step's ODOMETRY (idle re-sends of an older time are skipped)."""
+        """The next step's ODOMETRY: the last one of its datagram (idle re-sends of an older time are
+        skipped); those the bridge sent inside the step are in ``inside``."""
         while True:
-            m = self._pump("ODOMETRY")
-            if m.time_usec > self.last_time_us:
-                self.last_time_us = m.time_usec
-                return m
+            while not self._steps:
+                self._read()
+            newer = [m for m in self._steps.popleft() if m.time_usec > self.last_time_us]
+            if newer:
+                self.inside = newer[:-1]
+                self.last_time_us = newer[-1].time_usec
+                return newer[-1]
 
     def setpoint(self, odo, z_sp_ned: float, interface: str) -> None:
         roll, pitch, _ = frames.euler_from_quat(odo.q)

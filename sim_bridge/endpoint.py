@@ -46,6 +46,11 @@ def _reset_parser(mav) -> None:
     mav.have_prefix_error = False
 
 
+# A lockstep step's messages share one UDP datagram up to this size (loopback carries 64 KiB; a 0.1 s
+# step at 30-50 Hz streams is about 1.5 kB); a longer advance is split, its end in the last datagram.
+MAX_DATAGRAM_BYTES = 60000
+
+
 class Link:
     """One UDP socket: bound to listen_port, sends to a fixed target (like PX4 SITL's links)."""
 
@@ -78,10 +83,27 @@ class Link:
         self.signing = signing
 
     def send(self, msg) -> None:
-        buf = msg.pack(self.mav) if self.signing is None else self.signing.pack(msg, self.mav)
+        self._sendto(msg.pack(self.mav) if self.signing is None else self.signing.pack(msg, self.mav), 1)
+
+    def send_many(self, msgs) -> None:
+        """Several messages in as few datagrams as fit (MAVLink frames back to back; a receiver that
+        parses a datagram whole sees them at once, in order)."""
+        buf = b""
+        n = 0
+        for msg in msgs:
+            frame = msg.pack(self.mav) if self.signing is None else self.signing.pack(msg, self.mav)
+            if buf and len(buf) + len(frame) > MAX_DATAGRAM_BYTES:
+                self._sendto(buf, n)
+                buf, n = b"", 0
+            buf += frame
+            n += 1
+        if buf:
+            self._sendto(buf, n)
+
+    def _sendto(self, buf: bytes, n: int) -> None:
         try:
             self.sock.sendto(buf, self.target)
-            self.sent += 1
+            self.sent += n
         except OSError as exc:  # nobody listening / buffer full: count, log the first
             self.send_errors += 1
             if self.send_errors == 1 or self.send_errors % 1000 == 0:
@@ -132,6 +154,10 @@ class LinkSet:
     def broadcast(self, msg) -> None:
         for link in self.links:
             link.send(msg)
+
+    def broadcast_many(self, msgs) -> None:
+        for link in self.links:
+            link.send_many(msgs)
 
     def poll(self, timeout_s: float, dispatch) -> None:
         readable, _, _ = select.select([k.sock for k in self.links], [], [], timeout_s)
@@ -298,11 +324,28 @@ class SimBridge:
             self.wire.broadcast(msg)
 
     def _drive_lockstep(self, n_steps: int) -> None:
-        """Lockstep: a client drove time (setpoint or advance): n steps, then the step telemetry."""
+        """Lockstep: a client drove time (setpoint or advance): n steps, then the step telemetry.
+        A step stream that falls due inside the step (a step longer than its interval: ODOMETRY at
+        30 Hz in a 0.1 s step) is built at the first physics step at or after its time, with that
+        step's state, as in real time. The step's messages go out together, in one datagram while
+        they fit (``MAX_DATAGRAM_BYTES``), ODOMETRY of the step's end last: a client that reads a
+        datagram whole has the step's end when it sees the step's first state."""
         self._lockstep_driven = True
         self._last_drive_wall = self.clock()
-        self.advance(n_steps)
-        self.emit_streams(lockstep_step=True)
+        dt = self.dt_s
+        left = n_steps
+        out = []
+        while left > 0:
+            k = math.ceil((self.stream_table.next_step_stream_s() - self.t_s) / dt - 1e-6)
+            if k >= left or k < 1 and left == 1:
+                break
+            k = max(k, 1)
+            self.advance(k)
+            left -= k
+            out += self.stream_table.step_streams_inside(self.t_s)
+        self.advance(left)
+        out += self.stream_table.due(self.t_s, True, None)
+        self.wire.broadcast_many(out)
 
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT on every link, split into 50-byte chunks with one id when longer."""

@@ -54,14 +54,26 @@ class StreamTable:
 
     def due(self, now_s: float, lockstep_step: bool = False, step: int | None = None) -> list:
         """Messages due at ``now_s`` (``step``: see ``Stream.update``); after a lockstep step the step
-        streams follow, always, in STEP_STREAMS order (ODOMETRY last: it marks the end of the step)."""
+        streams follow, always, in STEP_STREAMS order (ODOMETRY last: it marks the end of the step),
+        and each is next due one interval later (``step_streams_inside``)."""
         out = [s.build() for s in self.by_name.values()
                if not (lockstep_step and s.name in STEP_STREAMS) and s.update(now_s, step)]
         if lockstep_step:
             for name in STEP_STREAMS:
-                self.by_name[name].update(now_s)
-                out.append(self.by_name[name].build())
+                st = self.by_name[name]
+                st.next_s = now_s + st.interval_s
+                out.append(st.build())
         return out
+
+    def next_step_stream_s(self) -> float:
+        """When the first step stream falls due again (inf: all off)."""
+        return min((self.by_name[n].next_s for n in STEP_STREAMS if self.by_name[n].interval_s > 0.0),
+                   default=math.inf)
+
+    def step_streams_inside(self, now_s: float) -> list:
+        """Inside a lockstep step: the step streams due at ``now_s`` at their own rates (a vehicle
+        streams its state at its rates whatever its client's period), in STEP_STREAMS order."""
+        return [self.by_name[n].build() for n in STEP_STREAMS if self.by_name[n].update(now_s)]
 
     def next_due_s(self, step: int) -> float:
         """The earliest time a stream not yet sent with physics step ``step``'s state is due (inf

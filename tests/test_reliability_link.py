@@ -120,9 +120,12 @@ class BadOdometry:
             ms = self.parser.parse_buffer(data) or []
         except Exception:
             return [data]
-        if len(ms) != 1 or ms[0].get_type() != "ODOMETRY" or self.rng.random() >= self.fraction:
+        # a lockstep step comes in one datagram, its end's ODOMETRY last: that one is rewritten
+        odo = [i for i, m in enumerate(ms) if m.get_type() == "ODOMETRY"]
+        if not odo or self.rng.random() >= self.fraction:
             return [data]
-        m = ms[0]
+        m = ms[odo[-1]]
+        rest = b"".join(x.get_msgbuf() for j, x in enumerate(ms) if j != odo[-1])
         kind = self.KINDS[int(self.rng.integers(len(self.KINDS)))]
         f = dict(time_usec=m.time_usec, frame_id=m.frame_id, child_frame_id=m.child_frame_id, x=m.x, y=m.y, z=m.z,
                  q=list(m.q), vx=m.vx, vy=m.vy, vz=m.vz, rollspeed=m.rollspeed, pitchspeed=m.pitchspeed,
@@ -143,7 +146,7 @@ class BadOdometry:
             f["q"] = [0.7, 0.1, 0.0, 0.0]
         elif kind == "backwards":
             f["time_usec"] = max(0, f["time_usec"] - 1_000_000)
-        return [self.enc1.odometry_encode(**f).pack(self.enc1)]
+        return [rest + self.enc1.odometry_encode(**f).pack(self.enc1)]
 
 
 def test_bad_telemetry_is_never_used_for_control(tmp_path):

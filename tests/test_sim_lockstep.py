@@ -70,6 +70,7 @@ def test_lockstep_commands_do_not_advance_time_and_idle_policy(tmp_path):
             for _ in range(5):
                 p.setpoint(odo, -3.0, "rates")
                 odo = p.wait_odometry()
+                assert p.inside == []   # a 0.02 s step is shorter than ODOMETRY's 30 Hz interval
             assert odo.time_usec == 100_000
             assert p.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == 0
             assert p.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
@@ -83,9 +84,14 @@ def test_lockstep_commands_do_not_advance_time_and_idle_policy(tmp_path):
             assert p.heartbeat.custom_mode == OFFBOARD
             assert p.heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
             # lockstep advance without a setpoint (not proof of life)
+            # five lockstep periods of 0.02 s: ODOMETRY (30 Hz) falls due inside them and is built at the
+            # first 4 ms physics step at or after its time, then the step's end (ODOMETRY last)
+            # first 4 ms physics step at or after its time, in the step's datagram before its end
             assert p.command(31010, 0.1) == 0
             odo = p.wait_odometry()
             assert odo.time_usec == 1_100_000
+            inside = [m.time_usec for m in p.inside]
+            assert inside == [1_036_000, 1_068_000], inside   # 30 Hz: due at 1.0333, 1.0667 s
             assert p.command(31010, 0.013) == mavlink.MAV_RESULT_DENIED  # not whole physics steps
             # idle: after 0.5 s wall without input, time runs in real time -> offboard loss (the last
             # setpoint was at t = 0.98 s) -> Hold, shown by the HEARTBEAT at t = 2 s

@@ -42,10 +42,11 @@ def _no_step(c, send, wait_s: float = 0.3) -> None:
     assert c.recv("ODOMETRY", wait_s, cond=lambda m: m.time_usec > t_last) is None
 
 
-def _heartbeat_after_steps(c, drive, max_steps: int):
-    """Lockstep: drive step by step until a HEARTBEAT arrives; (heartbeat, sim time it came with)."""
+def _heartbeat_after_steps(c, drive, max_steps: int, seconds: float | None = None):
+    """Lockstep: drive step by step until a HEARTBEAT arrives; (heartbeat, sim time it came with).
+    ``seconds``: how far each drive advances (its step's end ODOMETRY is awaited)."""
     for _ in range(max_steps):
-        msgs = c.after_step(drive)
+        msgs = c.after_step(drive, seconds=seconds)
         hb = [m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1]
         if hb:
             return hb[-1], msgs[-1].time_usec * 1e-6
@@ -244,7 +245,7 @@ def test_lockstep_heartbeat_is_1hz_of_sim_time_and_a_mode_change_shows_late(tmp_
         c.set_mode(HOLD)
         assert not any(m.get_type() == "HEARTBEAT" for m in c._since_ack)
         assert c.recv("HEARTBEAT", 0.3) is None  # nothing extra on the change
-        hb, t_hb = _heartbeat_after_steps(c, lambda: c.command(31010, 0.1), 12)
+        hb, t_hb = _heartbeat_after_steps(c, lambda: c.command(31010, 0.1), 12, 0.1)
         assert hb.custom_mode == HOLD and t_hb == pytest.approx(4.0)
     assert b.proc.returncode == 0, b.log_text()
 
@@ -257,9 +258,9 @@ def test_offboard_accepted_disarmed_arming_needs_the_signal_no_prestream_gate(tm
     with BridgeProcess(*LOCKSTEP, tmp_path=tmp_path) as b, b.client() as c:
         c.recv("ODOMETRY", 5)
         assert c.set_mode(OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
-        hb, _ = _heartbeat_after_steps(c, lambda: c.command(31010, 0.1), 12)
+        hb, _ = _heartbeat_after_steps(c, lambda: c.command(31010, 0.1), 12, 0.1)
         assert hb.custom_mode == OFFBOARD and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        hb, _ = _heartbeat_after_steps(c, lambda: c.command(31010, 0.1), 12)  # 2 s without a signal
+        hb, _ = _heartbeat_after_steps(c, lambda: c.command(31010, 0.1), 12, 0.1)  # 2 s without a signal
         assert hb.custom_mode == OFFBOARD
         assert c.arm() == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         c.recv("STATUSTEXT", 0.3)

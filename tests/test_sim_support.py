@@ -157,12 +157,17 @@ class Client:
 
     def step(self, seconds: float | None = None, timeout_s: float = 5.0) -> list:
         """Lockstep: advance the bridge by ``seconds`` (MAV_CMD_USER_1; None = one lockstep step) and
-        return every message up to and including the step's ODOMETRY (sent last, new time stamp)."""
-        return self.after_step(lambda: self.command(31010, math.nan if seconds is None else seconds), timeout_s)
+        return every message up to and including the step's ODOMETRY (sent last, ``seconds`` later; the
+        ODOMETRY that falls due inside a step longer than its interval is passed over and returned)."""
+        return self.after_step(lambda: self.command(31010, math.nan if seconds is None else seconds), timeout_s,
+                               seconds)
 
-    def after_step(self, drive, timeout_s: float = 5.0) -> list:
-        """Run ``drive()`` (a setpoint or an advance) and collect messages until the next, newer ODOMETRY."""
+    def after_step(self, drive, timeout_s: float = 5.0, seconds: float | None = None) -> list:
+        """Run ``drive()`` (a setpoint or an advance) and collect messages until the next, newer ODOMETRY
+        (with ``seconds``: the one that ends the step, that much newer than the last one seen)."""
         t_last = self.last["ODOMETRY"].time_usec if "ODOMETRY" in self.last else -1
+        if seconds is not None and t_last >= 0:
+            t_last += int(round(seconds * 1e6)) - 101  # a step's end is exact to the microsecond
         self._since_ack = []
         drive()
         out = list(self._since_ack)  # passed over while a command waited for its ACK

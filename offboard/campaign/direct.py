@@ -160,7 +160,7 @@ class _DirectLink(_ParamLink):
 
     def __init__(self, sim, loss: float, rng, max_consecutive_states: int, observe):
         from sim_bridge.config import DEFAULT_STREAMS_HZ
-        from sim_bridge.streams import Stream
+        from sim_bridge.streams import STEP_STREAMS, Stream
         from sim_bridge.telemetry import STREAMED
         super().__init__(sim.autopilot.params, sim.cfg.px4_version_tuple)
         self.sim = sim
@@ -169,17 +169,52 @@ class _DirectLink(_ParamLink):
         self.rng = rng
         self.max_consecutive_states = int(max_consecutive_states)
         self._consecutive = 0
+        self.step_end_usec = -1         # time stamp of the newest step-end state delivered
         self.lost_up = 0
         self.lost_down = 0
         self.lossy = False              # losses apply while tracking (armed in OFFBOARD) ...
         self.lossy_from_heartbeat = True  # ... from the HEARTBEAT that shows it, as the relay decides
         rates = {**DEFAULT_STREAMS_HZ, **sim.cfg.streams_hz}
         self._streams = [Stream(n, 0, float(rates[n]), None) for n in STREAMED if n in self.STREAMS]
+        # sim-bridge's step streams, which it also sends inside a step longer than their interval
+        self._step_streams = [Stream(n, 0, float(rates[n]), None) for n in STEP_STREAMS]
         self._msg = _OdometryMessage()
         self._var_key = None            # the estimator's validity the covariances were built for
         self._var_static = sim.estimator.cfg.invalid_at_s is None   # variances depend on it only
+        self._inside = []               # ODOMETRY measured inside the current step (``step``)
+        self._cov = None
         self.tel.x = None
         self.receive()                  # the first streams, at start
+        self._step_ended()
+
+    def _step_ended(self) -> None:
+        """sim-bridge's step end: every step stream sent, each next due one interval later."""
+        for st in self._step_streams:
+            st.next_s = self.sim.t_s + st.interval_s
+
+    def step(self, n_steps: int) -> None:
+        """One lockstep step of n physics steps, as sim-bridge runs it (``SimBridge._drive_lockstep``):
+        where a step stream falls due inside the step, the sim's state of that physics step is
+        measured (its noise drawn) and an ODOMETRY kept for ``receive``, which delivers it with the
+        step's end (the bridge sends a step's messages in one datagram; a lost step loses them all)."""
+        sim = self.sim
+        dt = sim.dt_s
+        left = n_steps
+        while left > 0:
+            t_due = min((st.next_s for st in self._step_streams if st.interval_s > 0.0), default=math.inf)
+            k = math.ceil((t_due - sim.t_s) / dt - 1e-6)
+            if k >= left or k < 1 and left == 1:
+                break
+            k = max(k, 1)
+            sim.advance(k)
+            left -= k
+            due = [st.name for st in self._step_streams if st.update(sim.t_s)]
+            if "ODOMETRY" in due:
+                self._inside.append(self._measure())
+            elif due:
+                sim.noise()   # the bridge's builders measured this step's state
+        sim.advance(left)
+        self._step_ended()
 
     def clock(self) -> float:
         return self.sim.t_s
@@ -204,33 +239,43 @@ class _DirectLink(_ParamLink):
         return False
 
     def receive(self) -> bool:
-        """This step's messages, as the link handles them: the streams due, then ODOMETRY (False:
-        lost on the wire). Raises TelemetryError when the daemon would refuse the state."""
+        """This step's messages, as the link handles them (the bridge's datagram order): the states
+        sent inside the step, the streams due, then the step's ODOMETRY (False: lost on the wire, the
+        states inside it too). Raises TelemetryError when the daemon would refuse the state."""
         sim, tel = self.sim, self.tel
         now = sim.t_s
-        for s in self._streams:
-            if s.update(now):
-                if s.name == "HEARTBEAT":
-                    A = sim.autopilot
-                    tel.heartbeat_s = now
-                    tel.custom_mode = int(A.mode)
-                    tel.base_mode = px4.MAV_MODE_FLAG_SAFETY_ARMED if A.armed else 0
-                    if self.lossy_from_heartbeat:
-                        self.lossy = tel.custom_mode == px4.OFFBOARD and A.armed
-                elif s.name == "EXTENDED_SYS_STATE":
-                    tel.landed_state = sim.autopilot.landed_state()
-                else:
-                    tel.estimator_flags = sim.estimator.flags(now)
-                    tel.estimator_status_s = now
-        if self.state_lost():
+        due = [s.name for s in self._streams if s.update(now)]
+        A = sim.autopilot
+        if "HEARTBEAT" in due and self.lossy_from_heartbeat:   # the relay reads it before the state
+            self.lossy = int(A.mode) == px4.OFFBOARD and A.armed
+        lost = self.state_lost()
+        inside, self._inside = self._inside, []
+        if not lost:
+            for sample in inside:
+                self._deliver(*sample)
+        for name in due:
+            if name == "HEARTBEAT":
+                tel.heartbeat_s = now
+                tel.custom_mode = int(A.mode)
+                tel.base_mode = px4.MAV_MODE_FLAG_SAFETY_ARMED if A.armed else 0
+            elif name == "EXTENDED_SYS_STATE":
+                tel.landed_state = sim.autopilot.landed_state()
+            else:
+                tel.estimator_flags = sim.estimator.flags(now)
+                tel.estimator_status_s = now
+        if lost:
             sim.noise()   # the sim drew this step's noise all the same
             return False
+        self._deliver(*self._measure())
+        self.step_end_usec = self.tel.x_time_usec
+        return True
+
+    def _measure(self) -> tuple:
+        """ODOMETRY of the sim's current step as sim-bridge builds it: (state, time_usec,
+        reset_counter, covariances) (the state copied: the fast path fills one buffer)."""
+        sim = self.sim
+        now = sim.t_s
         x, usec = self.observe()
-        tel.x = x
-        tel.x_time_usec = usec
-        tel.x_received_s = now
-        tel.x_reset_counter = sim.estimator.reset_counter
-        m = self._msg
         valid = self._var_static or sim.estimator.valid(now)
         if valid is not self._var_key:   # sim-bridge's ODOMETRY covariances (float32 on the wire)
             self._var_key = valid
@@ -241,15 +286,23 @@ class _DirectLink(_ParamLink):
                 pc[i] = float(np.float32(v))
             for i, v in zip((0, 6, 11), var["velocity"]):
                 vc[i] = float(np.float32(v))
-            m.pose_covariance, m.velocity_covariance = pc, vc
-            self._pos_var = _max_variance(pc, (0, 6, 11))
-            self._vel_var = _max_variance(vc, (0, 6, 11))
-        tel.x_position_var_m2 = self._pos_var
-        tel.x_velocity_var_m2_s2 = self._vel_var
+            self._cov = (pc, vc, _max_variance(pc, (0, 6, 11)), _max_variance(vc, (0, 6, 11)))
+        return np.array(x, dtype=float), usec, sim.estimator.reset_counter, self._cov
+
+    def _deliver(self, x, usec, reset_counter, cov) -> None:
+        """One ODOMETRY into the link's record and its message hook, at its arrival (now)."""
+        tel = self.tel
+        tel.x = x
+        tel.x_time_usec = usec
+        tel.x_received_s = self.sim.t_s
+        tel.x_reset_counter = reset_counter
+        m = self._msg
+        m.pose_covariance, m.velocity_covariance = cov[0], cov[1]
+        tel.x_position_var_m2 = cov[2]
+        tel.x_velocity_var_m2_s2 = cov[3]
         if self.on_message is not None:
             m.time_usec = usec
             self.on_message(m)
-        return True
 
 
 # The daemon's GF_ACTION read (offboard/flight/checks.py: 2 requests, 0.5 s each) waits
@@ -427,8 +480,9 @@ def fly_direct(sim_cfg, ctrl_spec, model, daemon_cfg, reference, duration_s: flo
         return xt
 
     def period() -> bool:
-        """One lockstep step: the physics, then the step's messages; False: the state was lost."""
-        sim.advance(n_period)
+        """One lockstep step: the physics (with the states sent inside it), then the step's
+        messages; False: the state was lost."""
+        link.step(n_period)
         return link.receive()
 
     if baseline:
@@ -517,7 +571,7 @@ def fly_direct(sim_cfg, ctrl_spec, model, daemon_cfg, reference, duration_s: flo
     uw = np.zeros((1, 4))
     try:
         while True:
-            if tel.x_time_usec <= used["usec"]:   # the state was lost: the vehicle flies on (the relay advances it)
+            if link.step_end_usec <= used["usec"]:   # the step's state was lost: the vehicle flies on (the relay advances it)
                 period()
                 continue
             if tel.custom_mode != px4.OFFBOARD:

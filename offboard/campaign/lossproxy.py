@@ -13,7 +13,9 @@ same point), each ODOMETRY is lost with probability p (the daemon misses that ti
 independently, each setpoint (the vehicle keeps the previous one); either way the relay asks the
 bridge to advance one control period (MAV_CMD_USER_1, the bridge's lockstep advance) and swallows
 that command's ACK. That is the physics of a lost packet: the vehicle flies on its last setpoint for
-one more period. Draws come from the flight's own generator (docs/campaigns.md).
+one more period. Draws come from the flight's own generator (docs/campaigns.md). A step's messages
+come in one datagram, its end's ODOMETRY last (states sent inside a step longer than their interval
+before it): that ODOMETRY decides, and a lost step loses every ODOMETRY of it, as in direct mode.
 """
 from __future__ import annotations
 
@@ -85,29 +87,40 @@ class LockstepLossProxy:
 
     def _from_bridge(self, data: bytes) -> None:
         msgs = self._rx_v.parse_buffer(data) or []
-        drop = False
+        odo = [m for m in msgs if m.get_msgId() == mavlink.MAVLINK_MSG_ID_ODOMETRY]
+        step_end = odo[-1] if odo else None
+        lost_step = False
+        swallowed = set()
         for m in msgs:
             mid = m.get_msgId()
             if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT and m.get_srcComponent() == 1:
                 self.lossy = (m.custom_mode == px4.OFFBOARD and bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
             elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK and m.command == ADVANCE and self.pending_acks > 0:
                 self.pending_acks -= 1
-                drop = True
-            elif mid == mavlink.MAVLINK_MSG_ID_ODOMETRY and m.time_usec == self._dropped_usec:
-                drop = True   # the bridge re-sends a step's streams after a command: a lost state stays lost
-            elif mid == mavlink.MAVLINK_MSG_ID_ODOMETRY and m.time_usec > self._last_odo_usec:
+                swallowed.add(id(m))
+            elif m is not step_end:
+                continue   # a state sent inside a step shares the fate of the step's end (below)
+            elif m.time_usec == self._dropped_usec:
+                lost_step = True   # the bridge re-sends a step's streams after a command: a lost state stays lost
+            elif m.time_usec > self._last_odo_usec:
                 # a new step's state (re-sent ones pass: the daemon ignores them anyway)
                 self._last_odo_usec = m.time_usec
                 if self._consecutive < self.max_consecutive_states and self._lose():
                     self._consecutive += 1
                     self.lost_down += 1
                     self._dropped_usec = m.time_usec
-                    drop = True
+                    lost_step = True
                     self._advance()
                 else:
                     self._consecutive = 0
-        if not drop:
+        if not lost_step and not swallowed:
             self.dside.sendto(data, self.daemon)
+            return
+        # forward the rest of the datagram: a lost step loses its states (ODOMETRY), not the other streams
+        keep = [m.get_msgbuf() for m in msgs if id(m) not in swallowed
+                and not (lost_step and m.get_msgId() == mavlink.MAVLINK_MSG_ID_ODOMETRY)]
+        if keep:
+            self.dside.sendto(b"".join(keep), self.daemon)
 
     def _from_daemon(self, data: bytes) -> None:
         msgs = self._rx_d.parse_buffer(data) or []
