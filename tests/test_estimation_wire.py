@@ -70,6 +70,24 @@ def test_heavier_vehicle_estimated_logged_and_flown(tmp_path, interface):
     assert summary["estimates"]["thrust_scale"] == e["thrust_scale"]
 
 
+def test_perfect_model_at_10_hz_fuses_the_vehicles_30_hz_states(tmp_path):
+    """The demo's case (`offboard demo --interface attitude_rate`): perfect model, the paper helix
+    from the ground, 10 Hz, attitude_rate, estimation on. The vehicle streams ODOMETRY at 30 Hz inside
+    each 0.1 s lockstep step, so the filter fuses three samples per tick; with one per tick it
+    predicted 100 ms of rotation under the plan's torques (which the vehicle's rate loop does not
+    apply), learned a drag of 0.013 N s/m at the saturated start and tracked to 0.41 mm. Here: RMSE
+    after 5 s below 0.285 mm (issue 9: 1.5 x the 0.19 mm of the build without estimation; measured
+    0.033 mm), the estimates neutral (drag below 0.002 N s/m, thrust scale within 0.5 %), and at
+    least 2.5 samples fused per tick."""
+    s = wire_flight(tmp_path, "helix.yaml", "attitude_rate", str(ROOT / "config" / "sim.yaml"), rate=10.0)
+    assert s["result"] == "completed", s["events"]
+    assert s["guard"]["fallback"] == 0
+    e = s["estimates"]
+    assert s["rmse_pos_m"] < 0.285e-3, (s["rmse_pos_m"], e)
+    assert e["drag_n_s_m"] < 0.002 and e["thrust_scale"] == pytest.approx(1.0, abs=0.005), e
+    assert e["samples"] >= 2.5 * s["ticks"], (e["samples"], s["ticks"])
+
+
 def test_heavier_vehicle_without_estimation_stays_off(tmp_path):
     sim = sim_config(tmp_path, overrides={"mass_kg": 1.2})
     s = wire_flight(tmp_path, "lemniscate.yaml", "attitude_rate", sim, enabled=False)
