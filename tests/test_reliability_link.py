@@ -6,6 +6,9 @@ nothing built on stale state, not re-take OFFBOARD when the link returns, and sa
 """
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
 
 from faultproxy import SAFE, ProxiedSim, events, hover_mission, fly_mission
@@ -239,7 +242,8 @@ def test_20_percent_loss_no_failsafe_at_20hz(tmp_path):
     s, failsafes, counts = degraded_flight(tmp_path, 0.20)
     assert s["result"] == "completed", s["result"]
     assert failsafes == 0, (s["_statustext"], [(e["t_s"], e["text"]) for e in s["events"]])
-    assert 0.15 < counts["up"]["lost"] / counts["up"]["rx"] < 0.25
+    n = counts["up"]["rx"]   # the proxy's draws are binomial: within 4 sigma of 20 % (n ~ 270: 0.10-0.30)
+    assert abs(counts["up"]["lost"] / n - 0.20) <= 4.0 * math.sqrt(0.2 * 0.8 / n), counts["up"]
     assert s["rmse_pos_m"] < 0.1
     print("20 % loss:", s["rmse_pos_m"], counts)
 
