@@ -7,7 +7,6 @@ altitude/attitude PD on the attitude-rate interface, or the same through the act
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import os
 import resource
@@ -40,7 +39,7 @@ class LockstepPilot:
         self.acks: dict[int, int] = {}
         self.heartbeat = None
         self.last_time_us = -1
-        self._steps = collections.deque()   # the ODOMETRY of the datagram last read (a step's)
+        self._step_odo = []                 # the ODOMETRY of the datagram last read (a step's)
         self.inside = []                    # ODOMETRY sent inside the step wait_odometry returned
 
     def close(self) -> None:
@@ -59,9 +58,7 @@ class LockstepPilot:
                 self.heartbeat = m
             elif t == "ODOMETRY":
                 odo.append(m)
-        self._steps.clear()      # only the datagram last read can hold the step a caller waits for
-        if odo:
-            self._steps.append(odo)
+        self._step_odo = odo     # only the datagram last read can hold the step a caller waits for
         return msgs
 
     def _pump(self, want: str):
@@ -86,9 +83,10 @@ class LockstepPilot:
         """The next step's ODOMETRY: the last one of its datagram (idle re-sends of an older time are
         skipped); those the bridge sent inside the step are in ``inside``."""
         while True:
-            while not self._steps:
+            while not self._step_odo:
                 self._read()
-            newer = [m for m in self._steps.popleft() if m.time_usec > self.last_time_us]
+            newer = [m for m in self._step_odo if m.time_usec > self.last_time_us]
+            self._step_odo = []
             if newer:
                 self.inside = newer[:-1]
                 self.last_time_us = newer[-1].time_usec

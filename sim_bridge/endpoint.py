@@ -31,7 +31,7 @@ from sim_bridge.mavlink import mavlink
 from sim_bridge.parameters import ParamProtocol
 from sim_bridge.setpoint_rx import SetpointDecoder
 from sim_bridge.simulation import Simulation
-from sim_bridge.streams import StreamTable
+from sim_bridge.streams import StreamTable, steps_before_due
 from sim_bridge.telemetry import Telemetry
 from sim_bridge.truthlog import TruthLog
 
@@ -336,10 +336,9 @@ class SimBridge:
         left = n_steps
         out = []
         while left > 0:
-            k = math.ceil((self.stream_table.next_step_stream_s() - self.t_s) / dt - 1e-6)
-            if k >= left or k < 1 and left == 1:
+            k = steps_before_due(self.stream_table.next_step_stream_s(), self.t_s, dt, left)
+            if k == 0:
                 break
-            k = max(k, 1)
             self.advance(k)
             left -= k
             out += self.stream_table.step_streams_inside(self.t_s)

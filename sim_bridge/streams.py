@@ -12,6 +12,21 @@ from sim_bridge.telemetry import STREAMED
 STEP_STREAMS = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY")  # sent after every lockstep, in order
 
 
+def steps_before_due(t_due_s: float, t_s: float, dt_s: float, left: int) -> int:
+    """Inside a lockstep step with ``left`` physics steps to go: how many to run before a stream due
+    at ``t_due_s`` is built (the first physics step at or after its time), or 0 when it falls at or
+    after the step's end (the end sends it)."""
+    k = math.ceil((t_due_s - t_s) / dt_s - 1e-6)
+    if k >= left or k < 1 and left == 1:
+        return 0
+    return max(k, 1)
+
+
+def next_due_s(streams) -> float:
+    """When the first of ``streams`` (Stream objects) falls due again (inf: all off)."""
+    return min((st.next_s for st in streams if st.interval_s > 0.0), default=math.inf)
+
+
 class Stream:
     """One outgoing periodic message: rate in Hz (0 = off), ``update(now_s)`` says if it is due."""
 
@@ -23,6 +38,11 @@ class Stream:
         self.next_s = 0.0
         self.last_step = -1
         self.build = build
+
+    def sent_at_step_end(self, now_s: float) -> None:
+        """A lockstep step's end sent it: next due one interval later (so a step no longer than
+        the interval has none inside)."""
+        self.next_s = now_s + self.interval_s
 
     def set_interval(self, interval_s: float) -> None:
         self.interval_s = interval_s
@@ -55,20 +75,19 @@ class StreamTable:
     def due(self, now_s: float, lockstep_step: bool = False, step: int | None = None) -> list:
         """Messages due at ``now_s`` (``step``: see ``Stream.update``); after a lockstep step the step
         streams follow, always, in STEP_STREAMS order (ODOMETRY last: it marks the end of the step),
-        and each is next due one interval later (``step_streams_inside``)."""
+        and each is next due one interval later (``Stream.sent_at_step_end``)."""
         out = [s.build() for s in self.by_name.values()
                if not (lockstep_step and s.name in STEP_STREAMS) and s.update(now_s, step)]
         if lockstep_step:
             for name in STEP_STREAMS:
                 st = self.by_name[name]
-                st.next_s = now_s + st.interval_s
+                st.sent_at_step_end(now_s)
                 out.append(st.build())
         return out
 
     def next_step_stream_s(self) -> float:
         """When the first step stream falls due again (inf: all off)."""
-        return min((self.by_name[n].next_s for n in STEP_STREAMS if self.by_name[n].interval_s > 0.0),
-                   default=math.inf)
+        return next_due_s(self.by_name[n] for n in STEP_STREAMS)
 
     def step_streams_inside(self, now_s: float) -> list:
         """Inside a lockstep step: the step streams due at ``now_s`` at their own rates (a vehicle

@@ -160,7 +160,7 @@ class _DirectLink(_ParamLink):
 
     def __init__(self, sim, loss: float, rng, max_consecutive_states: int, observe):
         from sim_bridge.config import DEFAULT_STREAMS_HZ
-        from sim_bridge.streams import STEP_STREAMS, Stream
+        from sim_bridge.streams import STEP_STREAMS, Stream, next_due_s, steps_before_due
         from sim_bridge.telemetry import STREAMED
         super().__init__(sim.autopilot.params, sim.cfg.px4_version_tuple)
         self.sim = sim
@@ -178,6 +178,7 @@ class _DirectLink(_ParamLink):
         self._streams = [Stream(n, 0, float(rates[n]), None) for n in STREAMED if n in self.STREAMS]
         # sim-bridge's step streams, which it also sends inside a step longer than their interval
         self._step_streams = [Stream(n, 0, float(rates[n]), None) for n in STEP_STREAMS]
+        self._next_due_s, self._steps_before_due = next_due_s, steps_before_due   # the bridge's schedule
         self._msg = _OdometryMessage()
         self._var_key = None            # the estimator's validity the covariances were built for
         self._var_static = sim.estimator.cfg.invalid_at_s is None   # variances depend on it only
@@ -190,7 +191,7 @@ class _DirectLink(_ParamLink):
     def _step_ended(self) -> None:
         """sim-bridge's step end: every step stream sent, each next due one interval later."""
         for st in self._step_streams:
-            st.next_s = self.sim.t_s + st.interval_s
+            st.sent_at_step_end(self.sim.t_s)
 
     def step(self, n_steps: int) -> None:
         """One lockstep step of n physics steps, as sim-bridge runs it (``SimBridge._drive_lockstep``):
@@ -201,11 +202,9 @@ class _DirectLink(_ParamLink):
         dt = sim.dt_s
         left = n_steps
         while left > 0:
-            t_due = min((st.next_s for st in self._step_streams if st.interval_s > 0.0), default=math.inf)
-            k = math.ceil((t_due - sim.t_s) / dt - 1e-6)
-            if k >= left or k < 1 and left == 1:
+            k = self._steps_before_due(self._next_due_s(self._step_streams), sim.t_s, dt, left)
+            if k == 0:
                 break
-            k = max(k, 1)
             sim.advance(k)
             left -= k
             due = [st.name for st in self._step_streams if st.update(sim.t_s)]
