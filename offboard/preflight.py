@@ -46,17 +46,18 @@ def check_interface_version(flight_sw_version: int | None, interface: str) -> li
     return [Finding("info", f"AUTOPILOT_VERSION: {seen}, interface {interface}")]
 
 
-def check_attitude_target_forwarding(read_param, interface: str) -> list[Finding]:
-    """MAV_FWDEXTSP must be 1, or PX4 drops every SET_ATTITUDE_TARGET (the attitude_rate interface,
-    and the guard's hover command on it)."""
-    if interface != "attitude_rate":
-        return []
+def check_setpoint_forwarding(read_param, interface: str) -> list[Finding]:
+    """MAV_FWDEXTSP must be 1, or PX4 drops every setpoint of the interface whole (and the guard's hover
+    command on it): SET_ATTITUDE_TARGET (attitude_rate) and, up to v1.13, SET_ACTUATOR_CONTROL_TARGET
+    (actuator)."""
+    message = "SET_ACTUATOR_CONTROL_TARGET" if interface == "actuator" else "SET_ATTITUDE_TARGET"
     try:
         value = int(round(float(read_param("MAV_FWDEXTSP"))))
     except Exception as exc:  # not served: cannot check
-        return [Finding("warn", f"MAV_FWDEXTSP not read ({exc}): cannot check that SET_ATTITUDE_TARGET is used")]
+        return [Finding("warn", f"MAV_FWDEXTSP not read ({exc}): cannot check that {message} is used")]
     if value != 1:
-        return [Finding("refuse", f"MAV_FWDEXTSP = {value}: PX4 drops every SET_ATTITUDE_TARGET: set MAV_FWDEXTSP = 1")]
+        return [Finding("refuse", f"MAV_FWDEXTSP = {value}: PX4 drops every {message} (interface {interface}): "
+                        "set MAV_FWDEXTSP = 1")]
     return [Finding("info", "MAV_FWDEXTSP = 1")]
 
 
@@ -196,5 +197,5 @@ def check_geometry(read_param, params: VehicleParams, position_tol_m: float = 0.
 
 
 __all__ = ["Finding", "FailsafeCheck", "GeometryCheck", "HoverThrustCheck", "SAFE_OBL_ACTIONS",
-           "check_attitude_target_forwarding", "check_geometry", "check_hover_thrust", "check_interface_version",
+           "check_setpoint_forwarding", "check_geometry", "check_hover_thrust", "check_interface_version",
            "check_offboard_loss", "check_vehicle_type", "model_hover_thrust"]

@@ -174,6 +174,9 @@ class LockstepConfig:
     idle_heartbeat_s: float = setting(1.0, **_POS)
 
 
+INVALID_REPORTS = ("both", "flags", "variances")
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """What the simulated EKF2 reports on top of the truth (docs/sim-bridge.md "Estimator")."""
@@ -183,7 +186,9 @@ class EstimatorConfig:
     reset_position_ned_m: tuple = setting((0.0, 0.0, 0.0))         # ... its jump of the reported position
     reset_yaw_rad: float = setting(0.0, lo=-3.2, hi=3.2)           # ... and of the reported heading
     invalid_at_s: float | None = setting(None, kind=float, lo=0.0)  # sim time from which the estimate is reported bad ...
-    invalid_s: float = setting(0.0, lo=0.0)                         # ... for this long (flags, variances)
+    invalid_s: float = setting(0.0, lo=0.0)                         # ... for this long ...
+    invalid_report: str = setting("both", choices=INVALID_REPORTS)  # ... in: flags and variances | flags | variances
+    variances_unknown: bool = setting(False)  # ODOMETRY's covariance all NaN (MAVLink: unknown), whatever the state
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,9 @@ Local frame: position_local = position_truth_ned + offset, with offset = ``start
 (the EKF origin lies away from where the vehicle starts) plus ``reset_position_ned_m`` once the reset
 at ``reset_at_s`` has happened; the heading gains ``reset_yaw_rad`` at the same moment. Every reset
 increments ``reset_counter`` (uint8, as ODOMETRY's), like PX4's EKF2 on a position or heading reset.
-Inside the window [invalid_at_s, invalid_at_s + invalid_s) the estimate is reported bad: no position or
-velocity solution flags, GPS_GLITCH set, variances large (the reported values stay the truth's).
+Inside the window [invalid_at_s, invalid_at_s + invalid_s) the estimate is reported bad (the reported
+values stay the truth's): no position or velocity solution flags and GPS_GLITCH set, variances large,
+or both (``invalid_report``). ``variances_unknown`` sends ODOMETRY's covariance as NaN (unknown).
 The truth itself never moves with any of this; the autopilot's own controllers fly on the truth.
 """
 from __future__ import annotations
@@ -65,13 +66,20 @@ class Estimator:
         c = self.cfg
         return c.invalid_at_s is None or not c.invalid_at_s <= t_s < c.invalid_at_s + c.invalid_s
 
+    def flags_valid(self, t_s: float) -> bool:
+        """What ESTIMATOR_STATUS says (``invalid_report`` "variances" keeps its flags good)."""
+        return self.cfg.invalid_report == "variances" or self.valid(t_s)
+
     def flags(self, t_s: float) -> int:
-        return GOOD_FLAGS if self.valid(t_s) else BAD_FLAGS
+        return GOOD_FLAGS if self.flags_valid(t_s) else BAD_FLAGS
 
     def variances(self, t_s: float) -> dict:
-        """Diagonal variances as EKF2 publishes them (position, orientation, velocity; SI units)."""
+        """Diagonal variances as EKF2 publishes them (position, orientation, velocity; SI units); NaN
+        when configured unknown."""
         n = self.noise
-        good = self.valid(t_s)
+        if self.cfg.variances_unknown:
+            return {k: (math.nan,) * 3 for k in ("position", "orientation", "velocity")}
+        good = self.cfg.invalid_report == "flags" or self.valid(t_s)
         return {"position": (n.position_std_m ** 2 if good else INVALID_POSITION_VARIANCE_M2,) * 3,
                 "orientation": (n.attitude_std_rad ** 2,) * 3,
                 "velocity": (n.velocity_std_m_s ** 2 if good else INVALID_VELOCITY_VARIANCE_M2_S2,) * 3}

@@ -97,6 +97,9 @@ class SetpointDecoder:
                 log.warning("SET_ACTUATOR_CONTROL_TARGET ignored: PX4 %s does not accept it (only < 1.14; "
                             "sim-bridge --px4-version 1.13.3 does)", px4.version_text(self.px4_version))
             return None
+        if int(self.sim.autopilot.p("MAV_FWDEXTSP")) != 1:  # PX4 <= 1.13 guards this handler with it too
+            self.stats["ignored_mav_fwdextsp_0"] += 1
+            return None
         if not self.for_us(m.target_system, m.target_component):
             return None
         if m.group_mlx != 0:  # only group 0 ([roll, pitch, yaw, thrust]) drives the rotors

@@ -121,7 +121,7 @@ class Telemetry:
     def estimator_status(self):
         t = self.sim.t_s
         n = self.cfg.physics.noise
-        good = self.sim.estimator.valid(t)
+        good = self.sim.estimator.flags_valid(t)
         ratio = 0.1 if good else 2.0  # innovation test ratios (> 1 = rejected)
         return self.mav.estimator_status_encode(self._us(), self.sim.estimator.flags(t), ratio, ratio, ratio, 0.1, 0.0,
                                                 0.0, max(n.position_std_m, 0.01) if good else 10.0,

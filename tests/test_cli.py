@@ -24,7 +24,7 @@ def test_bench_json_has_the_figures():
     assert 0 < d["median_ms"] <= d["p99_ms"] <= d["max_ms"]
 
 
-def test_demo_json(tmp_path):
+def test_closed_loop_json(tmp_path):
     p = run_cli("closed-loop", "--json", "--duration", "8")
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout)
@@ -32,7 +32,20 @@ def test_demo_json(tmp_path):
     assert runs["flatness"]["rmse_pos_m"] < 1e-3 and runs["flatness"]["applied_within_bounds"]
 
 
-def test_demo_reports_config_error(tmp_path):
+def test_demo_flies_the_papers_direct_inputs_against_px4_1_13(tmp_path):
+    """`offboard demo` as the README runs it: the built-in vehicle announces PX4 1.13.3 (v1.14+ ignores
+    SET_ACTUATOR_CONTROL_TARGET), the paper's direct inputs fly the helix at the paper's precision."""
+    p = run_cli("demo", "--json", "--log-dir", str(tmp_path / "runs"))
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s["result"] == "completed", s["result"]
+    assert s["interface"] == "actuator"
+    assert s["preflight"]["px4_version"] == "1.13.3" and s["preflight"]["refused"] is None, s["preflight"]
+    assert s["tx_by_type"].get("SET_ACTUATOR_CONTROL_TARGET", 0) >= 190  # 20 s at 10 Hz
+    assert s["rmse_pos_m"] < 1e-5, s["rmse_pos_m"]  # 0.006 mm measured
+
+
+def test_closed_loop_reports_config_error(tmp_path):
     bad = tmp_path / "v.yaml"
     bad.write_text((ROOT / "config" / "vehicle.yaml").read_text().replace("mass_kg:", "mass_kgs:"))
     p = run_cli("closed-loop", "--vehicle", str(bad))

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from faultproxy import ProxiedSim, events, fly_mission, hover_mission, mavlink
+from faultproxy import ProxiedSim, events, fly_mission, hover_mission, mavlink, read_tlog_frames
 from inputcheck import check_inputs
 from offboard.control.mpc import ControllerConfig
 from offboard.daemon import DaemonConfig, Flight, PreflightRefused
@@ -74,6 +74,37 @@ def test_preflight_refusals_name_the_parameter_the_value_and_the_fix(tmp_path, s
     assert f.preflight_result["refused"] == exc.line
     assert f.summary()["preflight"]["refused"] == exc.line
     assert f.preflight_result["px4_version"] == "1.15.0"  # AUTOPILOT_VERSION was read first
+
+
+@pytest.mark.parametrize("sim_params, interface, px4_version, words", [
+    (dict(SAFE, MAV_FWDEXTSP=0), "attitude_rate", None, "MAV_FWDEXTSP = 0: PX4 drops every SET_ATTITUDE_TARGET"),
+    (dict(SAFE, MAV_FWDEXTSP=0), "actuator", "1.13.3", "MAV_FWDEXTSP = 0: PX4 drops every SET_ACTUATOR_CONTROL_TARGET"),
+    (dict(SAFE, MAV_TYPE=0), "attitude_rate", None, "HEARTBEAT.type = 0 (MAV_TYPE_GENERIC)"),
+    ({"COM_OBL_RC_ACT": 0}, "attitude_rate", None, "COM_OBL_RC_ACT = 0 (Position)"),
+])
+def test_cli_refusals_exit_2_with_one_line(tmp_path, sim_params, interface, px4_version, words):
+    """`offboard mission run` against a vehicle a gate refuses: exit 2, one stderr line naming the
+    parameter or message and the value, nothing on stdout; the vehicle is never asked for OFFBOARD or
+    arming (the tlog holds every frame sent)."""
+    with SimProcess(lockstep=True, step_s=0.1, params=sim_params, px4_version=px4_version) as sim:
+        p = subprocess.run([sys.executable, "-m", "offboard.cli", "mission", "run",
+                            str(MISSIONS / "takeoff_hover_land.yaml"), "--interface", interface, "--rate", "10",
+                            "--lockstep", "--connect", sim.connect_url, "--log-dir", str(tmp_path)],
+                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert p.returncode == 2, (p.stdout, p.stderr[-2000:])
+    lines = [ln for ln in p.stderr.splitlines() if "preflight refused" in ln]
+    assert len(lines) == 1 and lines[0].startswith("offboard: preflight refused: ") and words in lines[0], p.stderr
+    assert p.stdout == ""
+    (tlog,) = Path(tmp_path).glob("*/flight.tlog")
+    ours = [m for _, m in read_tlog_frames(tlog) if (m.get_srcSystem(), m.get_srcComponent()) == (1, 191)]
+    commands = {m.command for m in ours if m.get_type() == "COMMAND_LONG"}
+    assert mavlink.MAV_CMD_REQUEST_MESSAGE in commands  # AUTOPILOT_VERSION asked for first
+    # never asked for OFFBOARD or arming; the only setpoints are lockstep's idle ones (thrust 0) that
+    # step the waiting vehicle's clock
+    assert not commands & {mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM}, commands
+    thrusts = [m.thrust if m.get_type() == "SET_ATTITUDE_TARGET" else m.controls[3] for m in ours
+               if m.get_type() in ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET")]
+    assert all(t == 0.0 for t in thrusts), thrusts
 
 
 def test_unsafe_params_warn_and_the_hover_thrust_is_read_for_the_estimator(tmp_path):
@@ -144,19 +175,58 @@ def test_ekf_reset_falls_back_when_configured(tmp_path):
     assert "DO_SET_MODE AUTO.LAND: ACCEPTED" in texts and "landed and disarmed" in texts
 
 
-def test_invalid_estimate_hovers_then_resumes(tmp_path):
-    """1 s of a bad estimate (ODOMETRY variance 100 m^2, ESTIMATOR_STATUS GPS_GLITCH): the guard
-    hovers (shorter than hover_timeout_s 2 s), then the MPC re-plans and the flight completes."""
-    s, d = _estimator_flight(tmp_path, {"invalid_at_s": 11.0, "invalid_s": 1.0})
+@pytest.mark.parametrize("report, named", [("flags", "ESTIMATOR_STATUS flags 0x"),
+                                            ("variances", "ODOMETRY position variance 100 m^2 > 1")])
+def test_invalid_estimate_hovers_then_resumes(tmp_path, report, named):
+    """1 s of a bad estimate, reported by ESTIMATOR_STATUS alone (GPS_GLITCH, no position or velocity
+    solution) or by ODOMETRY's variances alone (100 m^2): the guard hovers (shorter than
+    hover_timeout_s 2 s), then the MPC re-plans and the flight completes."""
+    s, d = _estimator_flight(tmp_path, {"invalid_at_s": 11.0, "invalid_s": 1.0, "invalid_report": report})
     assert s["result"] == "completed", s["result"]
-    # whichever shows it first in that step: ESTIMATOR_STATUS (1 Hz) or ODOMETRY's variance
     bad = [e["text"] for e in events(s, "estimate invalid: ") if "guard:" not in e["text"]]
-    assert len(bad) == 1 and ("GPS_GLITCH" in bad[0] or "position variance 100 m^2 > 1" in bad[0]), bad
+    assert len(bad) == 1 and named in bad[0], bad
+    if report == "flags":
+        assert "GPS_GLITCH" in bad[0] and "missing" in bad[0], bad
     assert events(s, "estimate invalid: guard: hover") and events(s, "estimate valid again")
     n = s["guard_faults"]["estimate_invalid"]
     assert 9 <= n <= 12, n  # 1 s at 10 Hz
     m = d["phase"] == "mission"
     assert np.sum((d["action"][m] == "hover") & (d["replanned"][m] == 0)) == n
+
+
+@pytest.mark.parametrize("bad_estimate", ["hover", "fallback"])
+def test_invalid_estimate_falls_back(tmp_path, bad_estimate):
+    """3 s of a bad estimate (ESTIMATOR_STATUS): with guard.bad_estimate hover (the default) the guard hovers for
+    hover_timeout_s (2 s), then falls back; with fallback it falls back at once. The fallback is
+    Land (guard.fallback), accepted, and the vehicle lands and disarms."""
+    from dataclasses import replace
+    guard = replace(DaemonConfig.load().guard, bad_estimate=bad_estimate)
+    s, d = _estimator_flight(tmp_path, {"invalid_at_s": 11.0, "invalid_s": 3.0, "invalid_report": "flags"},
+                             guard=guard)
+    if bad_estimate == "hover":
+        assert s["result"].startswith("aborted: guard fallback: estimate invalid (ESTIMATOR_STATUS flags"), s["result"]
+        assert s["result"].endswith("for more than 2.0 s"), s["result"]
+        n = s["guard_faults"]["estimate_invalid"]
+        assert 20 <= n <= 23, n  # 2 s of hover at 10 Hz, then the fallback
+    else:
+        assert s["result"].startswith("aborted: guard fallback: estimate invalid: ESTIMATOR_STATUS flags"), s["result"]
+        assert s["result"].endswith("(guard.bad_estimate: fallback)"), s["result"]
+        assert s["guard_faults"]["estimate_invalid"] == 1
+    texts = [e["text"] for e in s["events"]]
+    assert "DO_SET_MODE AUTO.LAND: ACCEPTED" in texts and "landed and disarmed" in texts
+
+
+def test_unknown_variances_are_not_judged(tmp_path):
+    """ODOMETRY covariances all NaN (MAVLink: unknown) through a window where a known variance would be
+    100 m^2: nothing is judged on them, no hover, the flight completes."""
+    s, d = _estimator_flight(tmp_path, {"invalid_at_s": 11.0, "invalid_s": 1.0, "invalid_report": "variances",
+                                        "variances_unknown": True})
+    assert s["result"] == "completed", s["result"]
+    assert not events(s, "estimate invalid"), [e["text"] for e in events(s, "estimate invalid")]
+    assert "estimate_invalid" not in s["guard_faults"], s["guard_faults"]
+    m = d["phase"] == "mission"
+    assert not np.any(d["action"][m] == "hover")
+    assert s["rmse_pos_m"] < 0.01, s["rmse_pos_m"]
 
 
 # ---------------------------------------------------------------- link cut, PX4's default failsafe

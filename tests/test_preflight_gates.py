@@ -40,12 +40,16 @@ def test_unknown_version_is_a_warning_for_the_actuator_interface_only():
     assert pf.check_interface_version(None, "attitude_rate")[0].severity == "info"
 
 
-def test_mav_fwdextsp():
-    (f,) = pf.check_attitude_target_forwarding(reader({"MAV_FWDEXTSP": 0}), "attitude_rate")
+@pytest.mark.parametrize("interface, message", [("attitude_rate", "SET_ATTITUDE_TARGET"),
+                                                ("actuator", "SET_ACTUATOR_CONTROL_TARGET")])
+def test_mav_fwdextsp(interface, message):
+    """PX4 guards both setpoint handlers with MAV_FWDEXTSP (the actuator one up to v1.13)."""
+    (f,) = pf.check_setpoint_forwarding(reader({"MAV_FWDEXTSP": 0}), interface)
     assert f.severity == "refuse" and "MAV_FWDEXTSP = 0" in f.text and "set MAV_FWDEXTSP = 1" in f.text
-    assert pf.check_attitude_target_forwarding(reader({"MAV_FWDEXTSP": 1}), "attitude_rate")[0].severity == "info"
-    assert pf.check_attitude_target_forwarding(reader({}), "attitude_rate")[0].severity == "warn"
-    assert pf.check_attitude_target_forwarding(reader({"MAV_FWDEXTSP": 0}), "actuator") == []
+    assert f"drops every {message}" in f.text
+    assert pf.check_setpoint_forwarding(reader({"MAV_FWDEXTSP": 1}), interface)[0].severity == "info"
+    (w,) = pf.check_setpoint_forwarding(reader({}), interface)
+    assert w.severity == "warn" and message in w.text
 
 
 @pytest.mark.parametrize("mav_type,ok", [(mavlink.MAV_TYPE_QUADROTOR, True), (mavlink.MAV_TYPE_HEXAROTOR, True),

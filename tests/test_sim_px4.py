@@ -54,11 +54,17 @@ def _heartbeat_after_steps(c, drive, max_steps: int, seconds: float | None = Non
 
 
 # ---------------------------------------------------------------- version and the actuator interface
-@pytest.mark.parametrize("version,actuator_ok", [(None, False), ("1.13.3", True)])
+@pytest.mark.parametrize("version,actuator_ok", [(None, False), ("1.13.3", True), ("yaml:1.13.3", True)])
 def test_autopilot_version_and_actuator_interface(tmp_path, version, actuator_ok):
-    """AUTOPILOT_VERSION.flight_sw_version = (major<<24)|(minor<<16)|(patch<<8)|255 (default 1.15.0);
-    SET_ACTUATOR_CONTROL_TARGET is applied and proof of life only below 1.14."""
-    extra = () if version is None else ("--px4-version", version)
+    """AUTOPILOT_VERSION.flight_sw_version = (major<<24)|(minor<<16)|(patch<<8)|255 (default 1.15.0;
+    --px4-version or the YAML's autopilot.px4_version); SET_ACTUATOR_CONTROL_TARGET is applied and
+    proof of life only below 1.14."""
+    if version is None:
+        extra = ()
+    elif version.startswith("yaml:"):
+        extra = ("--config", sim_yaml(tmp_path, autopilot={"px4_version": version[5:]}))
+    else:
+        extra = ("--px4-version", version)
     with BridgeProcess(*LOCKSTEP, *extra, tmp_path=tmp_path) as b, b.client() as c:
         c.wait_heartbeat()
         assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
@@ -192,14 +198,19 @@ def test_stream_defaults_and_heartbeat_strictly_1hz(tmp_path):
         counts, first, last, acks = {}, {}, {}, []
         beats = []  # vehicle time of the newest stamped message before each HEARTBEAT
         t_now = None
-        changes = [HOLD, POSCTL, HOLD, LAND, POSCTL]
+        changes = [HOLD, "arm", POSCTL, "disarm", HOLD, LAND, POSCTL]  # on the ground: all accepted
         t_end = time.monotonic() + 4.5
         next_change = time.monotonic() + 0.35
         while time.monotonic() < t_end:
-            if changes and time.monotonic() >= next_change:  # disarmed: every mode change accepted
-                c.send(c.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, *px4.decode_custom_mode(
-                    changes.pop(0)), 0, 0, 0, 0))
-                next_change += 0.7
+            if changes and time.monotonic() >= next_change:
+                change = changes.pop(0)
+                if isinstance(change, str):
+                    c.send(c.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                     1.0 if change == "arm" else 0.0, 0, 0, 0, 0, 0, 0))
+                else:
+                    c.send(c.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1,
+                                                     *px4.decode_custom_mode(change), 0, 0, 0, 0))
+                next_change += 0.6
             m = c.recv(None, 0.5)
             if m is None:
                 continue
@@ -218,7 +229,7 @@ def test_stream_defaults_and_heartbeat_strictly_1hz(tmp_path):
                 first.setdefault(t, s)
                 last[t] = s
         assert not changes
-        assert acks == [mavlink.MAV_RESULT_ACCEPTED] * 5
+        assert acks == [mavlink.MAV_RESULT_ACCEPTED] * 7
         for name, hz in ONBOARD_RATES_HZ.items():
             span = last[name] - first[name]
             assert span > 2.9, (name, span)
@@ -346,4 +357,19 @@ def test_mav_fwdextsp_mav_type_and_mpc_thr_hover(tmp_path):
         for _ in range(25):
             c.after_step(lambda: c.rates(0.9))
         assert c.last["ODOMETRY"].z < -0.1  # a multicopter type again: it climbs
+    assert b.proc.returncode == 0, b.log_text()
+
+
+def test_mav_fwdextsp_0_drops_actuator_controls_on_px4_1_13(tmp_path):
+    """PX4 <= 1.13 guards SET_ACTUATOR_CONTROL_TARGET with MAV_FWDEXTSP as well: at 0 it is dropped
+    (no step, not proof of life); at 1 it steps and counts as the offboard signal."""
+    with BridgeProcess(*LOCKSTEP, "--px4-version", "1.13.3", tmp_path=tmp_path) as b, b.client() as c:
+        c.recv("ODOMETRY", 5)
+        _set_param(c, "MAV_FWDEXTSP", 0)
+        _no_step(c, lambda: c.actuator([0.0, 0.0, 0.0, 0.5]))
+        assert c.set_mode(OFFBOARD) == 0
+        assert c.arm() == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        _set_param(c, "MAV_FWDEXTSP", 1)
+        c.after_step(lambda: c.actuator([0.0, 0.0, 0.0, 0.5]))
+        assert c.arm() == mavlink.MAV_RESULT_ACCEPTED
     assert b.proc.returncode == 0, b.log_text()

@@ -2,9 +2,13 @@
 (lockstep, 10 Hz), the vehicle starting 12 m from the EKF origin with heading 60 deg: it flies where
 it should (the reference starts at the vehicle, the circle lies ahead of its start heading) and the
 heading follows yaw_deg, face: velocity and yaw_rate_deg_s segments within 2 deg RMSE on both
-interfaces (attitude_rate against the default vehicle, actuator against one announcing PX4 1.13.3)."""
+interfaces (attitude_rate against the default vehicle through `offboard mission run`, which places the
+mission itself; actuator through fly() against a vehicle announcing PX4 1.13.3)."""
 import functools
+import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +33,21 @@ def heading_rmse_deg(d, t0, t1) -> float:
     return float(np.degrees(np.sqrt(np.mean(e ** 2))))
 
 
-@pytest.mark.parametrize("interface", ["attitude_rate", "actuator"])
-def test_relative_yaw_mission_12_m_from_the_ekf_origin(tmp_path, interface):
+def _fly_cli(tmp_path, sim):
+    """`offboard mission run` as a user types it: the CLI places the relative mission itself."""
+    daemon_yaml = tmp_path / "daemon.yaml"
+    daemon_yaml.write_text((ROOT / "config" / "daemon.yaml").read_text().replace("  plots: true", "  plots: false"))
+    p = subprocess.run([sys.executable, "-m", "offboard.cli", "mission", "run",
+                        str(ROOT / "config" / "missions" / "yaw_tour.yaml"), "--interface", "attitude_rate",
+                        "--rate", "10", "--lockstep", "--connect", sim.connect_url, "--daemon", str(daemon_yaml),
+                        "--log-dir", str(tmp_path / "runs"), "--json"],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("interface, via", [("attitude_rate", "cli"), ("actuator", "fly")])
+def test_relative_yaw_mission_12_m_from_the_ekf_origin(tmp_path, interface, via):
     sim_yaml = tmp_path / "sim.yaml"
     sim_yaml.write_text(f"physics:\n  start_heading_deg: {HEADING_DEG}\n"
                         f"estimator:\n  start_local_ned_m: {list(START_NED_M)}\n")
@@ -41,8 +58,12 @@ def test_relative_yaw_mission_12_m_from_the_ekf_origin(tmp_path, interface):
     with SimProcess(lockstep=True, step_s=0.1, params={"COM_OBL_RC_ACT": 4},
                     px4_version="1.13.3" if interface == "actuator" else None,
                     extra_args=["--config", str(sim_yaml)]) as sim:
-        s = fly(cfg.with_(connect=sim.connect_url), ControllerConfig.load(), params, m.trajectory(), m.duration_s,
-                m.name, geofence=m.geofence, start_ned_m=m.start_ned_m, place=functools.partial(place_mission, m))
+        if via == "cli":
+            s = _fly_cli(tmp_path, sim)
+        else:
+            s = fly(cfg.with_(connect=sim.connect_url), ControllerConfig.load(), params, m.trajectory(),
+                    m.duration_s, m.name, geofence=m.geofence, start_ned_m=m.start_ned_m,
+                    place=functools.partial(place_mission, m))
     assert s["result"] == "completed", s["events"]
     assert s["guard"]["fallback"] == 0 and s["guard"]["hover"] == 0
     assert s["rmse_pos_m"] < 0.01

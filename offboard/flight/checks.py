@@ -101,7 +101,7 @@ class VehiclePreflight:
         self._findings(pf.check_interface_version(sw, self.cfg.interface))
         self.result["mav_type"] = link.tel.mav_type
         self._findings(pf.check_vehicle_type(link.tel.mav_type))
-        self._findings(pf.check_attitude_target_forwarding(self._read_short, self.cfg.interface))
+        self._findings(pf.check_setpoint_forwarding(self._read_short, self.cfg.interface))
 
     def _offboard_loss(self) -> list[str]:
         fs = pf.check_offboard_loss(self._read)
