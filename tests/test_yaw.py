@@ -161,6 +161,27 @@ def test_face_velocity_heads_along_the_circle(params):
     assert end == pytest.approx(90.0 - 360.0, abs=1e-6)
 
 
+def test_face_velocity_on_one_waypoint_turns_to_the_line(params):
+    """One waypoint is a straight line: the heading turns from the entry heading to the line's
+    direction (here 135 deg: back and to the right) within the yaw limits, then holds it."""
+    text = BASE + ("  - type: waypoints\n    points:\n      - {forward_m: -6.0, right_m: 6.0, up_m: 2.0}\n"
+                   "    face: velocity\n")
+    m = mission_from_text(text, "m.yaml", params)
+    s = m.segments[1]
+    traj = m.trajectory()
+    t = np.linspace(s.t_start_s, s.t_end_s, 2001)
+    psi, r, rd = traj.yaw(t)
+    assert psi[0] == pytest.approx(0.0, abs=1e-12) and r[0] == 0.0
+    assert -np.degrees(psi[-1]) == pytest.approx(135.0, abs=1e-9)
+    _, v = traj.derivs(t)[:2]
+    moving = np.hypot(v[:, 0], v[:, 1]) > 0.5
+    turned = t > s.t_start_s + 5.8   # 135 deg takes 5.71 s within 60 deg/s and 120 deg/s^2 (x 0.97)
+    along = np.arctan2(v[:, 1], v[:, 0])
+    err = (psi - along + np.pi) % (2 * np.pi) - np.pi
+    assert np.any(moving & turned) and np.max(np.abs(err[moving & turned])) < 1e-9
+    assert np.max(np.abs(np.degrees(r))) <= 60.0 and np.max(np.abs(np.degrees(rd))) <= 120.0
+
+
 def test_yaw_rate_ramps_in_and_out(params):
     text = BASE + "  - type: hover\n    duration_s: 8.0\n    yaw_rate_deg_s: 30.0\n"
     m = mission_from_text(text, "m.yaml", params)
@@ -179,7 +200,12 @@ YAW_BAD = {
     "turn longer than segment": ("  - type: hover\n    duration_s: 1.0\n    yaw_deg: 170.0\n", 8,
                                  "segments[1].yaw_deg", "longer than the segment"),
     "face on a hover": ("  - type: hover\n    duration_s: 3.0\n    face: velocity\n", 8, "segments[1].face",
-                        "needs a circle"),
+                        "needs a path with a direction"),
+    "face on two waypoints": ("  - type: waypoints\n    points:\n      - {forward_m: 2.0, right_m: 0.0, up_m: 2.0}\n"
+                              "      - {forward_m: 2.0, right_m: 2.0, up_m: 2.0}\n    face: velocity\n", 10,
+                              "segments[1].face", "one waypoint per segment"),
+    "face on a vertical waypoint": ("  - type: waypoints\n    points:\n      - {forward_m: 0.0, right_m: 0.0, up_m: 3.0}\n"
+                                    "    face: velocity\n", 9, "segments[1].face", "no horizontal direction"),
     "face unknown": ("  - type: circle\n    radius_m: 1.0\n    rate_rad_s: 0.5\n    turns: 1\n    face: north\n", 10,
                      "segments[1].face", "must be one of"),
     "yaw rate above limit": ("  - type: hover\n    duration_s: 9.0\n    yaw_rate_deg_s: 90.0\n", 8,

@@ -314,11 +314,25 @@ class _Builder:
                                 f"limits.max_yaw_rate_deg_s / max_yaw_accel_deg_s2, longer than the segment "
                                 f"({T:.2f} s): turn in a hover before it")
             prof = YawTurn(self.psi, self.psi + d, T_turn)
+        elif key == "face" and isinstance(b.piece, MinSnapSpline) and len(b.piece.times_s) == 1:
+            # one waypoint: a straight line (from rest to rest), its direction fixed: turn to it at the start
+            seg.str("face", choices=("velocity",))
+            d_xy = b.piece.state_at(T)[0][0:2] - b.piece.state_at(0.0)[0][0:2]
+            if float(np.hypot(d_xy[0], d_xy[1])) < MIN_WAYPOINT_GAP_M:
+                raise seg.error("face", "face: velocity: the waypoint lies straight above or below, the path "
+                                "has no horizontal direction; use yaw_deg or yaw_rate_deg_s")
+            d = (math.atan2(d_xy[1], d_xy[0]) - self.psi + math.pi) % (2.0 * math.pi) - math.pi
+            T_turn = Line.min_duration_s(abs(d), rate, accel) if d else 1.0
+            if d and T_turn > T + 1e-9:
+                raise seg.error("face", f"turning to the path ({math.degrees(abs(d)):.1f} deg) takes {T_turn:.2f} s, "
+                                f"longer than the segment ({T:.2f} s): turn in a hover before it")
+            prof = YawTurn(self.psi, self.psi + d, T_turn)
         elif key == "face":
             seg.str("face", choices=("velocity",))
             if not isinstance(b.piece, PhaseCurve):
-                raise seg.error("face", "face: velocity needs a circle, helix (start: smooth) or lemniscate "
-                                "(a path with a direction where it starts at rest); use yaw_deg or yaw_rate_deg_s")
+                raise seg.error("face", "face: velocity needs a path with a direction where it starts at rest: a "
+                                "circle, helix (start: smooth), lemniscate or one waypoint (a straight line); "
+                                "use yaw_deg or yaw_rate_deg_s, or one waypoint per segment")
             try:
                 probe = YawTangent(b.piece, self.psi, 1.0)
             except ValueError as exc:
