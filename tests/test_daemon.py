@@ -228,6 +228,11 @@ def test_real_time_loop_at_50_hz(tmp_path):
     assert s["rmse_pos_m"] < 0.05
     ticks_expected = s["duration_s"] * 50.0
     assert abs(s["ticks"] - ticks_expected) <= 3
+    # the daemon asked for ODOMETRY at 2 x 50 Hz and got it (PX4's onboard 30 Hz until the request;
+    # tests/test_reliability_link.py flies the case where the vehicle keeps 30 Hz)
+    hz = s["rx_by_type"]["ODOMETRY"] / s["wall_s"]
+    print("odometry", round(hz, 1), "Hz over the run")
+    assert hz > 80.0, hz
 
 
 @pytest.mark.parametrize("text,words", [

@@ -275,3 +275,35 @@ def test_lost_hand_over_command_does_not_trip_the_offboard_failsafe(tmp_path):
     assert s["result"] == "completed", s["result"]
     assert not [t for t in texts if "offboard lost" in t], texts
     assert events(s, "DO_SET_MODE AUTO.LOITER: ACCEPTED")
+
+
+@pytest.mark.exclusive  # real time, asserts overruns
+def test_vehicle_keeps_odometry_at_30_hz_when_the_rate_request_is_lost(tmp_path):
+    """The daemon asks for ODOMETRY at max(50, 2 x rate) Hz; here the proxy drops every such
+    SET_MESSAGE_INTERVAL, so the vehicle keeps PX4's onboard 30 Hz (as a PX4 whose MAV_x_RATE budget
+    is spent would). At 50 Hz control the flight is still on time and tracks: no stale episode."""
+    from faultproxy import mavlink
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    dropped = []
+
+    def drop_odometry_rate(data):
+        for m in parser.parse_buffer(data) or []:
+            if (m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+                    and int(m.param1) == mavlink.MAVLINK_MSG_ID_ODOMETRY):
+                dropped.append(m.param2)
+                return True
+        return False
+
+    mission = hover_mission(tmp_path, hover_s=3.0, land=False)
+    with ProxiedSim(lockstep=False, params=SAFE) as sim:
+        sim.proxy.drop_up_if = drop_odometry_rate
+        s = fly_mission(sim, mission, tmp_path, interface="attitude_rate", rate_hz=50.0, end_action="hold")
+    assert dropped and dropped[0] == pytest.approx(1e6 / 100.0)  # asked for 100 Hz (2 x 50)
+    assert s["result"] == "completed", s["result"]
+    hz = s["rx_by_type"]["ODOMETRY"] / s["wall_s"]  # the rate the run got (docs/deploy-px4.md)
+    assert hz == pytest.approx(30.0, rel=0.05), hz
+    assert not events(s, "telemetry stale")
+    assert s["overruns"] <= 2 and abs(s["ticks"] - 50.0 * s["duration_s"]) <= 3
+    assert s["rmse_pos_m"] < 0.05
+    print("odometry", round(hz, 2), "Hz; rmse", s["rmse_pos_m"], "latency p99", s["latency_ms_p99"])
