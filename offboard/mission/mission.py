@@ -306,14 +306,8 @@ class _Builder:
         accel = LIMIT_MARGIN * math.radians(self.limits.max_yaw_accel_deg_s2)
         key = given[0] if given else ""
         if key == "yaw_deg":
-            target = -math.radians(seg.float("yaw_deg", lo=-360.0, hi=360.0))
-            d = (target - self.psi + math.pi) % (2.0 * math.pi) - math.pi  # the shorter way
-            T_turn = Line.min_duration_s(abs(d), rate, accel) if d else 1.0
-            if d and T_turn > T + 1e-9:
-                raise seg.error("yaw_deg", f"turning {math.degrees(abs(d)):.1f} deg takes {T_turn:.2f} s within "
-                                f"limits.max_yaw_rate_deg_s / max_yaw_accel_deg_s2, longer than the segment "
-                                f"({T:.2f} s): turn in a hover before it")
-            prof = YawTurn(self.psi, self.psi + d, T_turn)
+            prof = self._turn_to(seg, "yaw_deg", -math.radians(seg.float("yaw_deg", lo=-360.0, hi=360.0)), T,
+                                 rate, accel, "")
         elif key == "face" and isinstance(b.piece, MinSnapSpline) and len(b.piece.times_s) == 1:
             # one waypoint: a straight line (from rest to rest), its direction fixed: turn to it at the start
             seg.str("face", choices=("velocity",))
@@ -321,12 +315,7 @@ class _Builder:
             if float(np.hypot(d_xy[0], d_xy[1])) < MIN_WAYPOINT_GAP_M:
                 raise seg.error("face", "face: velocity: the waypoint lies straight above or below, the path "
                                 "has no horizontal direction; use yaw_deg or yaw_rate_deg_s")
-            d = (math.atan2(d_xy[1], d_xy[0]) - self.psi + math.pi) % (2.0 * math.pi) - math.pi
-            T_turn = Line.min_duration_s(abs(d), rate, accel) if d else 1.0
-            if d and T_turn > T + 1e-9:
-                raise seg.error("face", f"turning to the path ({math.degrees(abs(d)):.1f} deg) takes {T_turn:.2f} s, "
-                                f"longer than the segment ({T:.2f} s): turn in a hover before it")
-            prof = YawTurn(self.psi, self.psi + d, T_turn)
+            prof = self._turn_to(seg, "face", math.atan2(d_xy[1], d_xy[0]), T, rate, accel, "to the path: ")
         elif key == "face":
             seg.str("face", choices=("velocity",))
             if not isinstance(b.piece, PhaseCurve):
@@ -358,6 +347,18 @@ class _Builder:
         b.yaw, b.yaw_key = prof, seg.key_path(key or "type")
         b.yaw_line = seg.line_of(key) if key else seg.line
         self.psi = float(prof.yaw(np.array([T]))[0][0])
+
+    def _turn_to(self, seg: LineSection, key: str, target: float, T: float, rate: float, accel: float,
+                 what: str) -> YawTurn:
+        """From the heading at the segment's start to ``target`` (paper yaw) the shorter way, within the
+        yaw limits, then held; an error at ``key`` when the turn does not fit the segment."""
+        d = (target - self.psi + math.pi) % (2.0 * math.pi) - math.pi
+        T_turn = Line.min_duration_s(abs(d), rate, accel) if d else 1.0
+        if d and T_turn > T + 1e-9:
+            raise seg.error(key, f"turning {what}{math.degrees(abs(d)):.1f} deg takes {T_turn:.2f} s within "
+                            f"limits.max_yaw_rate_deg_s / max_yaw_accel_deg_s2, longer than the segment "
+                            f"({T:.2f} s): turn in a hover before it")
+        return YawTurn(self.psi, self.psi + d, T_turn)
 
     def _add(self, piece: Piece, seg: LineSection, i: int, kind: str, name: str, check_key: str,
              smooth_entry: bool = True) -> None:
