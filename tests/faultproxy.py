@@ -327,6 +327,14 @@ def read_tlog_frames(path):
     return out
 
 
+def odometry_hz(tlog, skip_s: float = 0.0) -> float:
+    """The vehicle's ODOMETRY rate over a run, on its own clock (time_usec) from the run's tlog,
+    leaving out the first ``skip_s`` seconds."""
+    usec = [m.time_usec for _, m in read_tlog_frames(tlog) if m.get_type() == "ODOMETRY" and m.get_srcSystem() == 1]
+    usec = [u for u in usec if u >= usec[0] + skip_s * 1e6]
+    return (len(usec) - 1) / ((usec[-1] - usec[0]) * 1e-6)
+
+
 def events(summary, text):
     return [e for e in summary["events"] if text in e["text"]]
 

@@ -230,11 +230,8 @@ def test_real_time_loop_at_50_hz(tmp_path):
     assert abs(s["ticks"] - ticks_expected) <= 3
     # the daemon asked for ODOMETRY at 2 x 50 Hz and got it (PX4's onboard 30 Hz until the request;
     # tests/test_reliability_link.py flies the case where the vehicle keeps 30 Hz)
-    from faultproxy import read_tlog_frames
-    usec = np.array([m.time_usec for _, m in read_tlog_frames(s["tlog"])
-                     if m.get_type() == "ODOMETRY" and m.get_srcSystem() == 1])
-    late = usec[usec >= usec[0] + 2e6]  # from 2 s on (the request goes out in preflight)
-    hz = (len(late) - 1) / ((late[-1] - late[0]) * 1e-6)
+    from faultproxy import odometry_hz
+    hz = odometry_hz(s["tlog"], skip_s=2.0)  # from 2 s on (the request goes out in preflight)
     print("odometry", round(hz, 1), "Hz")
     assert hz == pytest.approx(100.0, rel=0.05), hz
 

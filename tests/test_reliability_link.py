@@ -301,10 +301,8 @@ def test_vehicle_keeps_odometry_at_30_hz_when_the_rate_request_is_lost(tmp_path)
         s = fly_mission(sim, mission, tmp_path, interface="attitude_rate", rate_hz=50.0, end_action="hold")
     assert dropped and dropped[0] == pytest.approx(1e6 / 100.0)  # asked for 100 Hz (2 x 50)
     assert s["result"] == "completed", s["result"]
-    from faultproxy import read_tlog_frames
-    usec = [m.time_usec for _, m in read_tlog_frames(s["tlog"])
-            if m.get_type() == "ODOMETRY" and m.get_srcSystem() == 1]
-    hz = (len(usec) - 1) / ((usec[-1] - usec[0]) * 1e-6)  # on the vehicle's clock, the whole run
+    from faultproxy import odometry_hz
+    hz = odometry_hz(s["tlog"])  # the whole run
     assert hz == pytest.approx(30.0, rel=0.03), hz
     assert not events(s, "telemetry stale")
     assert s["overruns"] <= 2 and abs(s["ticks"] - 50.0 * s["duration_s"]) <= 3
